@@ -1,0 +1,394 @@
+"""The manipulation environment: one Bridge task, the WidowX arm, the unified action (DESIGN.md 3.2, 3.3).
+
+Control at 5 Hz: each `step` accumulates the action's end-effector deltas onto the target pose, solves
+mink IK once per step (see controller.py) and runs 100 physics substeps at 500 Hz toward the joint targets.
+Success is SimplerEnv's `put_on_in_scene` rule, evaluated every step and judged by the caller at the last
+one; episodes are truncated at `max_steps` and terminate early only when the physics diverges.
+"""
+
+from dataclasses import asdict, dataclass, field
+from typing import ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from onevla.sim import contracts as C
+from onevla.sim.controller import EEDeltaController, IKResult
+from onevla.sim.gl import render_error
+from onevla.sim.layouts import (
+    N_BENCHMARK,
+    EpisodeLayout,
+    benchmark_layout,
+    check_split_and_level,
+    sample_layout,
+)
+from onevla.sim.objects import DISTRACTORS, OBJECTS
+from onevla.sim.robots.widowx import READY_ARM_Q, add_keyframes, robot_only_spec
+from onevla.sim.tabletop import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, _look_at_quat, build_scene
+from onevla.sim.tasks import get_task
+
+from onevla.errors import ActionError, ConfigError
+
+CONTROL_HZ = 5
+PHYSICS_HZ = 500
+SUBSTEPS = PHYSICS_HZ // CONTROL_HZ
+SETTLE_STEPS = 100  # physics steps after placing objects, before the first observation (0.2 s)
+MOVED_THRESHOLD = 0.03  # [m] SimplerEnv's xy displacement for "moved an object"
+SUCCESS_XY_MARGIN = 0.003  # [m] SimplerEnv's slack on the xy rule
+INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))  # printable ASCII, with the space
+MAX_INSTRUCTION_LEN = 512
+
+
+@dataclass(frozen=True)
+class BridgeEnvConfig:
+    """How one manipulation env is built; every field can be passed to `gymnasium.make` as a keyword."""
+
+    task: str = "PutCarrotOnPlate"  # a name in onevla.sim.tasks.TASKS
+    split: str = "train"  # "train" (drawn layouts) or "benchmark" (24 fixed configurations)
+    randomization: str = "full"  # training randomisation level: none | low | full
+    image_size: int = 112  # [px] square images; a multiple of 28 (Qwen2.5-VL merges 14 px patches 2x2)
+    cameras: tuple[str, ...] = (C.CAM_THIRD_PERSON, C.CAM_WRIST)  # which cameras are observed
+    max_steps: int = C.MANI_MAX_STEPS  # episode cap in control steps (120; SimplerEnv uses 60)
+    render_mode: str | None = None  # None or "rgb_array" (the third-person view)
+
+    def __post_init__(self):
+        get_task(self.task)
+        check_split_and_level(self.split, self.randomization)
+        if self.image_size <= 0 or self.image_size % 28:
+            raise ConfigError(
+                f"image_size must be a positive multiple of 28 (Qwen2.5-VL's merged patch); "
+                f"got {self.image_size}"
+            )
+        valid_cams = (C.CAM_THIRD_PERSON, C.CAM_WRIST)
+        if not self.cameras or any(c not in valid_cams for c in self.cameras):
+            raise ConfigError(f"cameras must be a non-empty subset of {valid_cams}; got {self.cameras}")
+        if self.max_steps <= 0:
+            raise ConfigError(f"max_steps must be positive; got {self.max_steps}")
+        if self.render_mode not in (None, "rgb_array"):
+            raise ConfigError(f"render_mode must be None or 'rgb_array'; got {self.render_mode!r}")
+
+
+@dataclass
+class _EpisodeTrack:
+    """Per-episode quantities the metrics need (reset with the episode)."""
+
+    source_start: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m] after settling
+    target_start: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    source_half: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m] world-axis half extents
+    target_half: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    grasped_ever: bool = False
+    consecutive_grasp: int = 0
+    ik_failures: int = 0
+    steps: int = 0
+    diverged: bool = False
+
+
+class BridgeEnv(gym.Env):
+    """A Bridge pick-and-place task with the 11-dim unified action; navigation dims are ignored."""
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+
+    def __init__(self, **kwargs):
+        self.config = BridgeEnvConfig(**kwargs)
+        self.task = get_task(self.config.task)
+        self.render_mode = self.config.render_mode
+        spec, self.arm = build_scene(self.task)
+        self.spec = spec
+        self.model = add_keyframes(spec, self.arm)
+        self.data = mujoco.MjData(self.model)
+        self.controller = EEDeltaController(self.arm, robot_only_spec().compile(), 1.0 / CONTROL_HZ)
+        self._index_model()
+        self._nominal = {
+            "geom_rgba": self.model.geom_rgba.copy(),
+            "light_pos": self.model.light_pos.copy(),
+            "light_diffuse": self.model.light_diffuse.copy(),
+        }
+        self._renderer: mujoco.Renderer | None = None
+        self.layout: EpisodeLayout | None = None
+        self.episode_seed: int | None = None
+        self._track = _EpisodeTrack()
+
+        size = self.config.image_size
+        self.action_space = gym.spaces.Box(C.ACTION_LOW, C.ACTION_HIGH, dtype=np.float32)
+        self.observation_space = gym.spaces.Dict(
+            {
+                C.OBS_IMAGES: gym.spaces.Dict(
+                    {cam: gym.spaces.Box(0, 255, (size, size, 3), np.uint8) for cam in self.config.cameras}
+                ),
+                C.OBS_INSTRUCTION: gym.spaces.Text(MAX_INSTRUCTION_LEN, charset=INSTRUCTION_CHARSET),
+                C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
+                C.OBS_TASK: gym.spaces.Text(4, min_length=4, charset="amnvi"),
+            }
+        )
+
+    # --- construction helpers ---------------------------------------------------------------------------
+    def _index_model(self) -> None:
+        m, arm = self.model, self.arm
+        self._arm_qadr = np.array([m.joint(j).qposadr[0] for j in arm.arm_joints])
+        self._finger_qadr = np.array([m.joint(j).qposadr[0] for j in arm.finger_joints])
+        self._arm_act = np.array([m.actuator(a).id for a in arm.arm_actuators])
+        self._grip_act = m.actuator(arm.gripper_actuator).id
+        self._tcp = m.site(arm.tcp_site).id
+        self._base = m.body(arm.base_body).id
+        self._body = {n: m.body(n).id for n in (self.task.source, self.task.target, *DISTRACTORS)}
+        self._free_qadr = {n: m.joint(f"{n}/free").qposadr[0] for n in self._body}
+        self._free_dadr = {n: m.joint(f"{n}/free").dofadr[0] for n in self._body}
+        robot_root = m.body(arm.base_body).id
+        self._robot_bodies = {b for b in range(m.nbody) if self._is_descendant(b, robot_root)}
+        self._left_finger = m.body(arm.tcp_site.removesuffix("tcp") + "left_finger_link").id
+        self._right_finger = m.body(arm.tcp_site.removesuffix("tcp") + "right_finger_link").id
+        self._cam_third = m.camera(C.CAM_THIRD_PERSON).id
+        self._key_light = m.light("key").id
+        self._table_geom = m.geom("table").id
+        self._ready_key = m.key("ready").id
+
+    def _is_descendant(self, body: int, root: int) -> bool:
+        while body != 0:
+            if body == root:
+                return True
+            body = self.model.body_parentid[body]
+        return False
+
+    # --- gymnasium API ----------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        # The episode is a function of its seed alone; without one, the next seed comes from np_random.
+        self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31 - 1))
+        rng = np.random.default_rng(self.episode_seed)
+        if self.config.split == "benchmark":
+            index = int(options.get("config_index", self.episode_seed % N_BENCHMARK))
+            layout = benchmark_layout(self.task, index)
+        else:
+            layout = sample_layout(self.task, self.config.randomization, rng)
+        self._apply_layout(layout)
+        return self._observation(), self._info(IKResult(True, None, 0.0, 0.0))
+
+    def step(self, action):
+        action = self._validate(action)
+        m, d = self.model, self.data
+        tcp_pos = self._tcp_pos_base()
+        ik = self.controller.apply(
+            action[C.MANI_POS_SLICE].astype(float),
+            action[C.MANI_ROT_SLICE].astype(float),
+            float(action[C.GRIPPER_INDEX]),
+            tcp_pos,
+        )
+        self._track.ik_failures += not ik.ok
+        self._write_ctrl()
+        badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        for _ in range(SUBSTEPS):
+            mujoco.mj_step(m, d)
+        # mj_step resets the data itself when the accelerations blow up; the warning counter tells us so that
+        # a divergence is never mistaken for a fresh start.
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > badqacc or not (
+            np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+        ):
+            self._track.diverged = True
+        self._track.steps += 1
+        info = self._info(ik)
+        terminated = self._track.diverged
+        truncated = not terminated and self._track.steps >= self.config.max_steps
+        reward = float(info[C.INFO_SUCCESS])
+        return self._observation(), reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._render(C.CAM_THIRD_PERSON)
+        return None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- episode setup ----------------------------------------------------------------------------------
+    def _apply_layout(self, layout: EpisodeLayout) -> None:
+        """Put the model and data into the state `layout` describes, whatever came before."""
+        m, d = self.model, self.data
+        self.layout = layout
+        m.geom_rgba[:] = self._nominal["geom_rgba"]
+        m.light_pos[:] = self._nominal["light_pos"]
+        m.light_diffuse[:] = self._nominal["light_diffuse"]
+        for name, scale in layout.rgb_scale.items():
+            geoms = m.body_geomadr[self._body[name]] + np.arange(m.body_geomnum[self._body[name]])
+            m.geom_rgba[geoms, :3] = np.clip(m.geom_rgba[geoms, :3] * np.array(scale), 0, 1)
+        if layout.table_rgb is not None:
+            m.geom_rgba[self._table_geom, :3] = layout.table_rgb
+        m.light_diffuse[self._key_light] *= layout.light_scale
+        m.light_pos[self._key_light] += layout.light_offset
+        cam_pos = np.array(THIRD_PERSON_POS) + layout.camera_offset
+        m.cam_pos[self._cam_third] = cam_pos
+        m.cam_quat[self._cam_third] = _look_at_quat(
+            cam_pos, np.array(THIRD_PERSON_LOOKAT) + layout.lookat_offset
+        )
+
+        mujoco.mj_resetDataKeyframe(m, d, self._ready_key)  # the arm at SimplerEnv's start pose, open
+        placed = {self.task.source: layout.source, self.task.target: layout.target, **layout.distractors}
+        for k, name in enumerate(self._body):
+            obj = OBJECTS[name]
+            if name in placed:
+                pose = placed[name]
+                pos = (pose.x, pose.y, obj.rest_height + 0.001)
+            else:  # parked on the floor, spread out, out of every camera's view
+                pose = None
+                pos = (-0.6 - 0.2 * k, 0.0, PARK_Z)
+            yaw = pose.yaw if pose is not None else 0.0
+            qadr = self._free_qadr[name]
+            d.qpos[qadr : qadr + 3] = pos
+            d.qpos[qadr + 3 : qadr + 7] = (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
+        self.controller.reset(np.array(READY_ARM_Q), C.GRIPPER_OPEN)
+        self._write_ctrl()
+        mujoco.mj_forward(m, d)
+        for _ in range(SETTLE_STEPS):
+            mujoco.mj_step(m, d)
+        d.time = 0.0
+        self._track = _EpisodeTrack(
+            source_start=self._body_pos_base(self.task.source),
+            target_start=self._body_pos_base(self.task.target),
+            source_half=self._world_half(self.task.source, layout.source.yaw),
+            target_half=self._world_half(self.task.target, layout.target.yaw),
+        )
+
+    def _world_half(self, name: str, yaw: float) -> np.ndarray:
+        """Half extents along the base axes of the object's box at its starting yaw (SimplerEnv's AABB)."""
+        hx, hy, hz = OBJECTS[name].half_extents
+        c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
+        return np.array([c * hx + s * hy, s * hx + c * hy, hz])
+
+    # --- per step ---------------------------------------------------------------------------------------
+    def _validate(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (C.ACTION_DIM,):
+            raise ActionError(
+                f"action must have shape ({C.ACTION_DIM},) (the unified action "
+                f"{', '.join(C.ACTION_NAMES)}); got shape {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            bad = [C.ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
+            raise ActionError(
+                f"action has non-finite values in {bad}; rejected before reaching the simulator"
+            )
+        return np.clip(a, C.ACTION_LOW, C.ACTION_HIGH)
+
+    def _write_ctrl(self) -> None:
+        self.data.ctrl[self._arm_act] = self.controller.q_cmd
+        self.data.ctrl[self._grip_act] = self.arm.finger_target(self.controller.gripper_cmd)
+
+    def _T_base(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.xpos[self._base], self.data.xmat[self._base].reshape(3, 3)
+
+    def _tcp_pos_base(self) -> np.ndarray:
+        p, R = self._T_base()
+        return R.T @ (self.data.site_xpos[self._tcp] - p)
+
+    def object_pose(self, name: str) -> tuple[np.ndarray, float]:
+        """Privileged truth for experts and language: an object's position  [m] and yaw  [rad], base frame."""
+        _, R = self._T_base()
+        R_obj = R.T @ self.data.xmat[self._body[name]].reshape(3, 3)
+        return self._body_pos_base(name), float(np.arctan2(R_obj[1, 0], R_obj[0, 0]))
+
+    def tcp_pos(self) -> np.ndarray:
+        """Measured tool-centre position  [m], base frame."""
+        return self._tcp_pos_base()
+
+    def _body_pos_base(self, name: str) -> np.ndarray:
+        p, R = self._T_base()
+        return R.T @ (self.data.xpos[self._body[name]] - p)
+
+    def state(self) -> np.ndarray:
+        """The state vector of DESIGN.md 3.2 (float32, base frame)."""
+        s = np.zeros(C.STATE_DIM, dtype=np.float32)
+        s[C.STATE_EE_TARGET_POS] = self.controller.pos_target
+        s[C.STATE_EE_TARGET_ROT6D] = C.rot6d_from_matrix(self.controller.R_target)
+        s[C.STATE_GRIPPER_CMD] = self.controller.gripper_cmd
+        s[C.STATE_EE_POS] = self._tcp_pos_base()
+        s[C.STATE_GRIPPER_OPENING] = self.arm.opening(self.data.qpos[self._finger_qadr[0]])
+        return s
+
+    def _observation(self) -> dict:
+        return {
+            C.OBS_IMAGES: {cam: self._render(cam) for cam in self.config.cameras},
+            C.OBS_INSTRUCTION: self.layout.instruction,
+            C.OBS_STATE: self.state(),
+            C.OBS_TASK: C.TASK_MANI,
+        }
+
+    def _render(self, camera: str) -> np.ndarray:
+        if self._renderer is None:
+            try:
+                self._renderer = mujoco.Renderer(self.model, self.config.image_size, self.config.image_size)
+            except Exception as exc:  # mujoco raises a FatalError or RuntimeError of its own kind
+                raise render_error(exc) from exc
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        self._renderer.update_scene(self.data, camera=camera)
+        return self._renderer.render()
+
+    # --- metrics ----------------------------------------------------------------------------------------
+    def _contacts_of(self, body: int) -> set[int]:
+        """Bodies touching `body` now."""
+        d, m = self.data, self.model
+        others = set()
+        for i in range(d.ncon):
+            b1, b2 = m.geom_bodyid[d.contact.geom1[i]], m.geom_bodyid[d.contact.geom2[i]]
+            if b1 == body:
+                others.add(int(b2))
+            elif b2 == body:
+                others.add(int(b1))
+        return others
+
+    def evaluate(self) -> dict:
+        """SimplerEnv's put-on metrics for the current state (DESIGN.md 3.3)."""
+        t, track = self.task, self._track
+        src, tgt = self._body_pos_base(t.source), self._body_pos_base(t.target)
+        touching = self._contacts_of(self._body[t.source])
+        xy_ok = np.linalg.norm(src[:2] - tgt[:2]) <= np.linalg.norm(track.target_half[:2]) + SUCCESS_XY_MARGIN
+        dz = src[2] - tgt[2]
+        z_ok = 0 < dz and dz - track.target_half[2] - track.source_half[2] <= t.z_tolerance
+        contact_ok = not t.exclusive_contact or touching <= {self._body[t.target], *self._robot_bodies}
+        on_target = bool(xy_ok and z_ok and contact_ok)
+        grasped = self._left_finger in touching and self._right_finger in touching
+        src_moved = float(np.linalg.norm(src[:2] - track.source_start[:2]))
+        tgt_moved = float(np.linalg.norm(tgt[:2] - track.target_start[:2]))
+        return {
+            "src_on_target": on_target,
+            "is_src_obj_grasped": bool(grasped),
+            "touching_robot": bool(touching & self._robot_bodies),
+            "moved_correct_obj": src_moved > MOVED_THRESHOLD and tgt_moved < src_moved,
+            "moved_wrong_obj": tgt_moved > MOVED_THRESHOLD and tgt_moved > src_moved,
+        }
+
+    def _info(self, ik: IKResult) -> dict:
+        track = self._track
+        metrics = self.evaluate()
+        if metrics["is_src_obj_grasped"]:
+            track.grasped_ever = True
+            track.consecutive_grasp += 1
+        else:
+            track.consecutive_grasp = 0
+        diverged = track.diverged
+        success = metrics["src_on_target"] and not diverged
+        return {
+            C.INFO_SUCCESS: success,
+            # Our stricter metric: on target and let go (SimplerEnv does not require the release).
+            "released_success": success and not metrics["touching_robot"],
+            **metrics,
+            "grasped_ever": track.grasped_ever,
+            "consecutive_grasp": track.consecutive_grasp,
+            "ik_ok": ik.ok,
+            "ik_flag": ik.reason,
+            "ik_failures": track.ik_failures,
+            "elapsed_steps": track.steps,
+            C.INFO_FAILURE_REASON: "diverged" if diverged else None,
+            C.INFO_EPISODE_SEED: self.episode_seed,
+            "config_index": self.layout.config_index if self.layout else None,
+            "instruction": self.layout.instruction if self.layout else "",
+        }
+
+    def layout_dict(self) -> dict:
+        """The current episode's scene description (JSON-able), with the env config."""
+        return {
+            "config": asdict(self.config),
+            "layout": self.layout.to_dict() if self.layout else None,
+            "episode_seed": self.episode_seed,
+        }

@@ -1,0 +1,119 @@
+"""End-effector delta control through mink differential IK (DESIGN.md 3.1).
+
+SimplerEnv's `arm_pd_ee_target_delta_pose_align2` convention: each action's translation is added in
+base-frame axes and its rotation applied in base-frame axes about the end-effector origin, both onto the
+previous *target* pose (`p_tgt += d`, `R_tgt = R(droll, dpitch, dyaw) @ R_tgt`, R extrinsic x-y-z). The
+target is clamped to stay within `CLAMP_RADIUS` of the measured tool centre, so it cannot run away while
+the arm is blocked. Each control step solves IK on a robot-only model (its world frame is the robot base
+frame) starting from the previous joint command, and writes joint position targets.
+"""
+
+from dataclasses import dataclass
+
+import mink
+import mujoco
+import numpy as np
+from onevla.sim.robots.base import ArmInfo
+from onevla.sim.rotations import euler_xyz_matrix, rotation_angle
+
+CLAMP_RADIUS = 0.04  # [m] how far the target may lead the measured tool centre
+IK_ITERATIONS = 2  # differential IK solves per control step (the second removes linearisation error)
+IK_POS_TOL = 0.01  # [m] residual above which a target counts as unreachable and the command is held
+IK_ROT_TOL = 0.1  # [rad]
+POSTURE_COST = 1e-3  # keeps the redundant directions near home without pulling the tool centre
+SOLVER = "daqp"  # 7x faster than osqp here (DESIGN.md 4)
+
+
+@dataclass
+class IKResult:
+    """What one control step's IK did."""
+
+    ok: bool  # False: the previous joint command was held
+    reason: str | None  # "ik_infeasible" (QP had no solution), "ik_unreachable" (residual too large)
+    pos_residual: float  # [m] tool centre to target after the solve
+    rot_residual: float  # [rad]
+
+
+class EEDeltaController:
+    """Turns unified-action manipulation deltas into joint position targets for one arm."""
+
+    def __init__(self, arm: ArmInfo, ik_model: mujoco.MjModel, control_dt: float):
+        self.arm = arm
+        self.control_dt = control_dt  # [s]
+        self.ik_model = ik_model
+        self.configuration = mink.Configuration(ik_model)
+        self._arm_qadr = np.array([ik_model.joint(j).qposadr[0] for j in arm.arm_joints])
+        self._tcp_id = ik_model.site(arm.tcp_site).id
+        self.frame_task = mink.FrameTask(arm.tcp_site, "site", position_cost=1.0, orientation_cost=0.5)
+        self.posture_task = mink.PostureTask(ik_model, cost=POSTURE_COST)
+        self.limits = [
+            mink.ConfigurationLimit(ik_model),
+            mink.VelocityLimit(ik_model, dict(zip(arm.arm_joints, arm.velocity_limits, strict=True))),
+        ]
+        self.q_cmd = np.zeros(len(arm.arm_joints))  # [rad] joint targets written to the actuators
+        self.pos_target = np.zeros(3)  # [m] target tool-centre position in the base frame
+        self.R_target = np.eye(3)  # target tool-centre orientation in the base frame
+        self.gripper_cmd = 1.0
+
+    def reset(self, arm_q: np.ndarray, gripper_cmd: float) -> None:
+        """Start from joint configuration `arm_q`  [rad]; the target becomes its tool-centre pose."""
+        self.q_cmd = np.array(arm_q, dtype=float)
+        q_full = self._ik_q(self.q_cmd)
+        self.configuration.update(q_full)
+        self.posture_task.set_target(q_full)
+        self.pos_target, self.R_target = self.fk(self.q_cmd)
+        self.gripper_cmd = float(gripper_cmd)
+
+    def fk(self, arm_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool-centre position  [m] and rotation in the base frame at arm configuration `arm_q`."""
+        self.configuration.update(self._ik_q(arm_q))
+        data = self.configuration.data
+        return data.site_xpos[self._tcp_id].copy(), data.site_xmat[self._tcp_id].reshape(3, 3).copy()
+
+    def apply(
+        self, delta_pos: np.ndarray, delta_rpy: np.ndarray, gripper_cmd: float, tcp_pos_measured: np.ndarray
+    ) -> IKResult:
+        """Accumulate one action onto the target, clamp it, and solve IK for new joint targets."""
+        self.pos_target = self.pos_target + delta_pos
+        self.R_target = euler_xyz_matrix(delta_rpy) @ self.R_target
+        lead = self.pos_target - tcp_pos_measured
+        dist = np.linalg.norm(lead)
+        if dist > CLAMP_RADIUS:
+            self.pos_target = tcp_pos_measured + lead * (CLAMP_RADIUS / dist)
+        self.gripper_cmd = float(np.clip(gripper_cmd, -1.0, 1.0))
+        return self.solve()
+
+    def solve(self) -> IKResult:
+        """Differential IK from the previous command toward the target; on failure the command is held."""
+        self.frame_task.set_target(
+            mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(self.R_target), self.pos_target)
+        )
+        self.configuration.update(self._ik_q(self.q_cmd))
+        tasks = [self.frame_task, self.posture_task]
+        try:
+            for _ in range(IK_ITERATIONS):
+                v = mink.solve_ik(
+                    self.configuration, tasks, self.control_dt, SOLVER, damping=1e-6, limits=self.limits
+                )
+                if not np.all(np.isfinite(v)):
+                    raise mink.NoSolutionFound(SOLVER)
+                self.configuration.integrate_inplace(v, self.control_dt)
+        except (mink.MinkError, AssertionError, ValueError):
+            # mink raises NoSolutionFound for an infeasible QP; an assertion or value error from the solver
+            # stack must not escape either: the arm keeps its previous command.
+            return IKResult(False, "ik_infeasible", *self._residual(self.q_cmd))
+        q_new = self.configuration.q[self._arm_qadr].copy()
+        pos_res, rot_res = self._residual(q_new)
+        if pos_res > IK_POS_TOL or rot_res > IK_ROT_TOL or not np.all(np.isfinite(q_new)):
+            return IKResult(False, "ik_unreachable", pos_res, rot_res)
+        self.q_cmd = q_new
+        return IKResult(True, None, pos_res, rot_res)
+
+    def _residual(self, arm_q: np.ndarray) -> tuple[float, float]:
+        pos, R = self.fk(arm_q)
+        return float(np.linalg.norm(pos - self.pos_target)), rotation_angle(R.T @ self.R_target)
+
+    def _ik_q(self, arm_q: np.ndarray) -> np.ndarray:
+        q = self.configuration.q.copy()
+        q[self._arm_qadr] = arm_q
+        return q

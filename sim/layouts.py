@@ -1,0 +1,177 @@
+"""Episode layouts: where the objects stand and how the scene looks, drawn from a seed.
+
+Two splits (DESIGN.md 3.3):
+- `benchmark`: SimplerEnv's protocol, 24 fixed configurations per task: the source and target on two
+  distinct corners of a square of +-`GRID_HALF` around the workspace centre (12 ordered pairs), times two
+  source yaws, with the nominal look (no distractors, nominal colours, lights and camera).
+- `train`: positions drawn uniformly within +-`TRAIN_HALF` of the centre (which contains the benchmark
+  grid), yaws drawn, and a randomisation level for everything else:
+    none: poses only;
+    low:  + small colour, lighting and camera jitter, up to 1 distractor, paraphrased instructions;
+    full: + wide colours, lighting and light placement, camera jitter (+-2.5 cm, +-2 deg of view), up to
+          3 distractors.
+A layout is a plain JSON-able dataclass, so an episode's scene is recorded next to its data.
+"""
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from onevla.sim.objects import DISTRACTORS, OBJECTS
+from onevla.sim.tasks.base import BridgeTask
+
+from onevla.errors import ConfigError, SceneError
+
+SPLITS = ("train", "benchmark")
+LEVELS = ("none", "low", "full")
+GRID_HALF = 0.075  # [m] SimplerEnv's half edge of the benchmark square
+TRAIN_HALF = 0.09  # [m] half edge of the square training positions are drawn from
+N_BENCHMARK = 24
+_CORNERS = ((-1, -1), (-1, 1), (1, 1), (1, -1))
+_BENCHMARK_PAIRS = tuple((i, j) for i in range(4) for j in range(4) if i != j)
+FOOTPRINT_MARGIN = 0.01  # [m] clearance kept between any two objects' footprints at reset
+DISTRACTOR_REGION = ((0.16, 0.46), (-0.24, 0.24))  # [m] base-frame x and y ranges
+MAX_TRIES = 200
+
+
+@dataclass(frozen=True)
+class Pose2D:
+    x: float  # [m] base frame
+    y: float  # [m]
+    yaw: float  # [rad]
+
+
+@dataclass(frozen=True)
+class EpisodeLayout:
+    """Everything that varies between episodes of one task; `reset(seed)` derives it from the seed."""
+
+    split: str
+    level: str
+    config_index: int | None  # benchmark configuration, None on the training split
+    instruction: str
+    source: Pose2D
+    target: Pose2D
+    distractors: dict[str, Pose2D] = field(default_factory=dict)  # placed distractors; the rest are parked
+    rgb_scale: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # body -> rgb multiplier
+    table_rgb: tuple[float, float, float] | None = None
+    light_scale: float = 1.0  # multiplies the key light's diffuse colour
+    light_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] key light position offset
+    camera_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] third-person camera position offset
+    lookat_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] third-person look-at point offset
+    resample_count: int = 0  # how many drawn layouts were rejected as overlapping (recorded, DESIGN.md)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _rect(name: str, pose: Pose2D, margin: float = 0.0) -> np.ndarray:
+    """Corners (4, 2) of an object's footprint  [m], grown by `margin`."""
+    hx, hy = OBJECTS[name].half_extents[:2]
+    if name == "basket":  # the reference box is the floor; the walls stand outside it
+        hx, hy = hx + 0.008, hy + 0.008
+    hx, hy = hx + margin, hy + margin
+    c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+    local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    return local @ np.array([[c, s], [-s, c]]) + np.array([pose.x, pose.y])
+
+
+def footprints_overlap(name_a: str, pose_a: Pose2D, name_b: str, pose_b: Pose2D, margin: float) -> bool:
+    """Separating-axis test of two oriented footprints, each grown by margin/2."""
+    a, b = _rect(name_a, pose_a, margin / 2), _rect(name_b, pose_b, margin / 2)
+    for poly in (a, b):
+        for k in range(2):
+            edge = poly[k + 1] - poly[k]
+            axis = np.array([-edge[1], edge[0]])
+            pa, pb = a @ axis, b @ axis
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
+
+
+def check_split_and_level(split: str, level: str) -> None:
+    if split not in SPLITS:
+        raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {split!r}")
+    if level not in LEVELS:
+        raise ConfigError(f"randomization level must be one of {', '.join(LEVELS)}; got {level!r}")
+
+
+def benchmark_layout(task: BridgeTask, index: int) -> EpisodeLayout:
+    """SimplerEnv-style fixed configuration `index` in [0, 24) of `task`."""
+    if not 0 <= index < N_BENCHMARK:
+        raise ConfigError(f"benchmark config_index must be in [0, {N_BENCHMARK}); got {index}")
+    from onevla.sim.tabletop import WORKSPACE_CENTER
+
+    (i, j), yaw = _BENCHMARK_PAIRS[index // 2], task.source_yaws[index % 2]
+    src_xy = WORKSPACE_CENTER + GRID_HALF * np.array(_CORNERS[i])
+    tgt_xy = WORKSPACE_CENTER + GRID_HALF * np.array(_CORNERS[j])
+    return EpisodeLayout(
+        split="benchmark",
+        level="none",
+        config_index=index,
+        instruction=task.instruction,
+        source=Pose2D(float(src_xy[0]), float(src_xy[1]), float(yaw)),
+        target=Pose2D(float(tgt_xy[0]), float(tgt_xy[1]), 0.0),
+    )
+
+
+def sample_layout(task: BridgeTask, level: str, rng: np.random.Generator) -> EpisodeLayout:
+    """A training layout drawn from `rng` at randomisation `level`."""
+    check_split_and_level("train", level)
+    from onevla.sim.tabletop import WORKSPACE_CENTER
+
+    target_yaw_range = {"none": 0.0, "low": 0.3, "full": np.pi}[level]
+    if OBJECTS[task.target].name in ("towel", "basket"):
+        target_yaw_range = min(target_yaw_range, 0.4)  # a square cloth and a basket are placed squarely
+    rejected = 0
+    for _ in range(MAX_TRIES):
+        src_xy = WORKSPACE_CENTER + rng.uniform(-TRAIN_HALF, TRAIN_HALF, 2)
+        tgt_xy = WORKSPACE_CENTER + rng.uniform(-TRAIN_HALF, TRAIN_HALF, 2)
+        source = Pose2D(float(src_xy[0]), float(src_xy[1]), float(rng.uniform(-np.pi / 2, np.pi / 2)))
+        target = Pose2D(float(tgt_xy[0]), float(tgt_xy[1]), float(rng.uniform(-1, 1) * target_yaw_range))
+        if not footprints_overlap(task.source, source, task.target, target, FOOTPRINT_MARGIN):
+            break
+        rejected += 1
+    else:
+        raise SceneError(f"no non-overlapping layout for {task.name} in {MAX_TRIES} draws; widen TRAIN_HALF")
+
+    n_distractors = {"none": 0, "low": int(rng.integers(0, 2)), "full": int(rng.integers(0, 4))}[level]
+    distractors: dict[str, Pose2D] = {}
+    for name in rng.permutation(DISTRACTORS)[:n_distractors]:
+        for _ in range(MAX_TRIES):
+            pose = Pose2D(
+                float(rng.uniform(*DISTRACTOR_REGION[0])),
+                float(rng.uniform(*DISTRACTOR_REGION[1])),
+                float(rng.uniform(-np.pi, np.pi)),
+            )
+            placed = {task.source: source, task.target: target, **distractors}
+            if not any(footprints_overlap(str(name), pose, other, p, 0.04) for other, p in placed.items()):
+                distractors[str(name)] = pose
+                break
+            rejected += 1
+        # A distractor with no free spot in MAX_TRIES draws stays parked: the episode is still solvable.
+
+    jitter = {"none": 0.0, "low": 0.05, "full": 0.15}[level]
+    names = (task.source, task.target, *DISTRACTORS)
+    rgb_scale = (
+        {n: tuple(float(v) for v in 1 + rng.uniform(-jitter, jitter, 3)) for n in names} if jitter else {}
+    )
+    table_rgb = tuple(float(v) for v in rng.uniform(0.3, 0.75, 3)) if level == "full" else None
+    light = {"none": 0.0, "low": 0.15, "full": 0.4}[level]
+    cam = {"none": 0.0, "low": 0.01, "full": 0.025}[level]
+    paraphrases = (task.instruction, *task.paraphrases)
+    instruction = paraphrases[int(rng.integers(len(paraphrases)))] if level != "none" else task.instruction
+    return EpisodeLayout(
+        split="train",
+        level=level,
+        config_index=None,
+        instruction=instruction,
+        source=source,
+        target=target,
+        distractors=distractors,
+        rgb_scale=rgb_scale,
+        table_rgb=table_rgb,
+        light_scale=float(1 + rng.uniform(-light, light)),
+        light_offset=tuple(float(v) for v in rng.uniform(-1, 1, 3) * (0.25 if level == "full" else 0.0)),
+        camera_offset=tuple(float(v) for v in rng.uniform(-cam, cam, 3)),
+        lookat_offset=tuple(float(v) for v in rng.uniform(-cam, cam, 3)),
+        resample_count=rejected,
+    )

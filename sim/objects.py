@@ -1,0 +1,230 @@
+"""Catalogue of the tabletop objects, with real-world sizes, built from primitives.
+
+Every object is a free body whose origin is its reference point for the success rule (DESIGN.md 3.3):
+the centre of its bounding box, except the basket, whose reference is a thin plane on its floor (as in
+SimplerEnv, whose eggplant target is a plane in the sink/basket). `half_extents` are the half sizes of that
+reference box in the object's own frame. Collision geometry is boxes and cylinders (stable when resting);
+where the real shape is round, a visual-only capsule or ellipsoid dresses it.
+"""
+
+from dataclasses import dataclass
+
+import mujoco
+
+BOX = mujoco.mjtGeom.mjGEOM_BOX
+CYL = mujoco.mjtGeom.mjGEOM_CYLINDER
+CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
+ELLIPSOID = mujoco.mjtGeom.mjGEOM_ELLIPSOID
+SPHERE = mujoco.mjtGeom.mjGEOM_SPHERE
+
+VISUAL_GROUP = 1  # geoms that are seen but never collide
+COLLISION_GROUP = 0
+
+
+@dataclass(frozen=True)
+class Part:
+    """One geom of an object: type, MuJoCo size, position in the object frame  [m], role."""
+
+    type: int
+    size: tuple[float, float, float]
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    collide: bool = True
+    colour_key: str = "main"  # which of the object's colours paints it
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ObjectType:
+    """A kind of object: its parts, mass, reference box and how a top-down gripper takes it."""
+
+    name: str
+    parts: tuple[Part, ...]
+    mass: float  # [kg]
+    half_extents: tuple[float, float, float]  # [m] reference box for the success rule, object frame
+    colours: dict[str, tuple[float, float, float, float]]  # colour key -> rgba
+    grasp_offset: tuple[float, float] = (0.0, 0.0)  # [m] grasp point in the object frame (x, y)
+    grasp_height: float = 0.0  # [m] tool-centre height above the table at grasp
+    friction: float = 1.0
+    graspable: bool = True
+
+    @property
+    def rest_height(self) -> float:
+        """Height  [m] of the body origin above the table when the object rests on it."""
+        return -min(p.pos[2] - _half_z(p) for p in self.parts if p.collide)
+
+
+def _half_z(p: Part) -> float:
+    if p.type == BOX:
+        return p.size[2]
+    if p.type == CYL:
+        return p.size[1]
+    if p.type == SPHERE:
+        return p.size[0]
+    return p.size[2]
+
+
+_ORANGE = (0.93, 0.45, 0.1, 1.0)
+_BASKET_INNER = (0.07, 0.06)  # [m] inner half sizes of the basket floor
+_BASKET_WALL = 0.05  # [m] wall height above the floor
+_BASKET_FLOOR = 0.004  # [m] floor half thickness
+
+
+def _basket_parts() -> tuple[Part, ...]:
+    hx, hy, t, h = *_BASKET_INNER, 0.004, _BASKET_WALL / 2
+    z = h  # the walls stand on the table beside the floor plate, whose centre is the body origin
+    return (
+        Part(BOX, (hx + 2 * t, hy + 2 * t, _BASKET_FLOOR)),
+        Part(BOX, (t, hy + 2 * t, h), (hx + t, 0, z)),
+        Part(BOX, (t, hy + 2 * t, h), (-hx - t, 0, z)),
+        Part(BOX, (hx, t, h), (0, hy + t, z)),
+        Part(BOX, (hx, t, h), (0, -hy - t, z)),
+    )
+
+
+OBJECTS: dict[str, ObjectType] = {
+    o.name: o
+    for o in (
+        ObjectType(
+            "spoon",
+            parts=(
+                Part(BOX, (0.05, 0.007, 0.005), (-0.02, 0, 0)),  # handle
+                Part(BOX, (0.022, 0.016, 0.005), (0.048, 0, 0)),  # bowl (collision)
+                Part(ELLIPSOID, (0.025, 0.017, 0.0055), (0.048, 0, 0), collide=False),
+            ),
+            mass=0.03,
+            half_extents=(0.07, 0.017, 0.005),
+            colours={"main": (0.75, 0.75, 0.78, 1.0)},
+            grasp_offset=(-0.01, 0.0),
+            grasp_height=0.017,
+        ),
+        ObjectType(
+            "towel",
+            parts=(Part(BOX, (0.07, 0.07, 0.003)),),
+            mass=0.05,
+            half_extents=(0.07, 0.07, 0.003),
+            colours={"main": (0.2, 0.35, 0.75, 1.0)},
+            friction=1.2,
+            graspable=False,
+        ),
+        ObjectType(
+            "carrot",
+            parts=(
+                Part(BOX, (0.045, 0.013, 0.013)),
+                Part(CAPSULE, (0.0145, 0.036, 0), collide=False, quat=(0.7071068, 0, 0.7071068, 0)),
+                Part(
+                    CAPSULE,
+                    (0.006, 0.008, 0),
+                    (-0.054, 0, 0),
+                    collide=False,
+                    colour_key="leaves",
+                    quat=(0.7071068, 0, 0.7071068, 0),
+                ),
+            ),
+            mass=0.04,
+            half_extents=(0.05, 0.014, 0.014),
+            colours={"main": _ORANGE, "leaves": (0.2, 0.6, 0.2, 1)},
+            grasp_height=0.016,
+        ),
+        ObjectType(
+            "plate",
+            parts=(Part(CYL, (0.08, 0.006, 0)),),
+            mass=0.25,
+            half_extents=(0.08, 0.08, 0.006),
+            colours={"main": (0.95, 0.95, 0.92, 1.0)},
+            graspable=False,
+        ),
+        ObjectType(
+            "green_cube",
+            parts=(Part(BOX, (0.015, 0.015, 0.015)),),
+            mass=0.03,
+            half_extents=(0.015, 0.015, 0.015),
+            colours={"main": (0.15, 0.7, 0.2, 1.0)},
+            grasp_height=0.02,
+        ),
+        ObjectType(
+            "yellow_cube",
+            parts=(Part(BOX, (0.015, 0.015, 0.015)),),
+            mass=0.03,
+            half_extents=(0.015, 0.015, 0.015),
+            colours={"main": (0.95, 0.85, 0.1, 1.0)},
+            grasp_height=0.02,
+        ),
+        ObjectType(
+            "eggplant",
+            parts=(
+                Part(BOX, (0.04, 0.017, 0.017)),
+                Part(ELLIPSOID, (0.045, 0.019, 0.018), collide=False),
+                Part(
+                    CYL,
+                    (0.006, 0.008, 0),
+                    (-0.048, 0, 0.002),
+                    collide=False,
+                    colour_key="stem",
+                    quat=(0.7071068, 0, 0.7071068, 0),
+                ),
+            ),
+            mass=0.05,
+            half_extents=(0.045, 0.019, 0.018),
+            colours={"main": (0.35, 0.1, 0.4, 1.0), "stem": (0.25, 0.45, 0.15, 1.0)},
+            grasp_height=0.02,
+        ),
+        ObjectType(
+            "basket",
+            parts=_basket_parts(),
+            mass=0.2,
+            half_extents=(*_BASKET_INNER, _BASKET_FLOOR),
+            colours={"main": (0.85, 0.7, 0.3, 1.0)},
+            graspable=False,
+        ),
+        # Distractors: never the source or target of a task.
+        ObjectType(
+            "red_can",
+            parts=(Part(CYL, (0.025, 0.035, 0)),),
+            mass=0.1,
+            half_extents=(0.025, 0.025, 0.035),
+            colours={"main": (0.8, 0.1, 0.1, 1.0)},
+        ),
+        ObjectType(
+            "blue_block",
+            parts=(Part(BOX, (0.02, 0.02, 0.02)),),
+            mass=0.04,
+            half_extents=(0.02, 0.02, 0.02),
+            colours={"main": (0.1, 0.25, 0.8, 1.0)},
+        ),
+        ObjectType(
+            "white_cup",
+            parts=(Part(CYL, (0.03, 0.03, 0)),),
+            mass=0.08,
+            half_extents=(0.03, 0.03, 0.03),
+            colours={"main": (0.92, 0.92, 0.92, 1.0)},
+        ),
+    )
+}
+DISTRACTORS = ("red_can", "blue_block", "white_cup")
+
+
+def add_object(spec: mujoco.MjSpec, obj: ObjectType, body_name: str) -> mujoco.MjsBody:
+    """Add a free body for `obj` to the world; its geoms are named `{body_name}/{i}`."""
+    body = spec.worldbody.add_body(name=body_name)
+    body.add_freejoint(name=f"{body_name}/free")
+    mass_each = obj.mass / sum(p.collide for p in obj.parts)
+    for i, p in enumerate(obj.parts):
+        g = body.add_geom(
+            name=f"{body_name}/{i}",
+            type=p.type,
+            size=list(p.size),
+            pos=list(p.pos),
+            quat=list(p.quat),
+            rgba=list(obj.colours[p.colour_key]),
+        )
+        if p.collide:
+            g.mass = mass_each
+            g.friction = [obj.friction, 0.01, 0.001]
+            g.condim = 4
+            g.group = COLLISION_GROUP
+        else:
+            g.contype = g.conaffinity = 0
+            g.mass = 0.0
+            g.density = 0.0
+            g.group = VISUAL_GROUP
+    return body
