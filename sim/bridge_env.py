@@ -168,6 +168,7 @@ class BridgeEnv(gym.Env):
         action = self._validate(action)
         m, d = self.model, self.data
         tcp_pos = self._tcp_pos_base()
+        q_from = self.controller.q_cmd
         ik = self.controller.apply(
             action[C.MANI_POS_SLICE].astype(float),
             action[C.MANI_ROT_SLICE].astype(float),
@@ -177,7 +178,12 @@ class BridgeEnv(gym.Env):
         self._track.ik_failures += not ik.ok
         self._write_ctrl()
         badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
-        for _ in range(SUBSTEPS):
+        # The joint targets move linearly from the previous command to the new one over the control period
+        # (ManiSkill's interpolating PD controller): a jump would kick the wrist hard enough to shake a
+        # grasped object out of the fingers.
+        q_step = (self.controller.q_cmd - q_from) / SUBSTEPS
+        for i in range(SUBSTEPS):
+            d.ctrl[self._arm_act] = q_from + (i + 1) * q_step
             mujoco.mj_step(m, d)
         # mj_step resets the data itself when the accelerations blow up; the warning counter tells us so that
         # a divergence is never mistaken for a fresh start.

@@ -10,6 +10,7 @@ import os
 import sys
 
 VALID_BACKENDS = ("egl", "osmesa", "glfw")
+_chosen_too_late = False  # mujoco was already imported when choose_backend() ran with MUJOCO_GL unset
 
 
 def choose_backend() -> str:
@@ -22,7 +23,10 @@ def choose_backend() -> str:
             os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
         )
         value = "egl" if headless else "glfw"
-        if "mujoco" not in sys.modules:
+        if "mujoco" in sys.modules:
+            global _chosen_too_late
+            _chosen_too_late = True
+        else:
             os.environ["MUJOCO_GL"] = value
     elif value not in VALID_BACKENDS:
         raise RenderError(
@@ -38,9 +42,7 @@ def render_error(exc: Exception) -> Exception:
 
     value = os.environ.get("MUJOCO_GL", "<unset>")
     late = (
-        " (mujoco was imported before onevla.sim, so MUJOCO_GL may have been read too late)"
-        if "onevla.sim" not in sys.modules
-        else ""
+        " (mujoco was imported before onevla.sim, so onevla could not choose one)" if _chosen_too_late else ""
     )
     return RenderError(
         f"offscreen rendering failed with MUJOCO_GL={value}{late}: {exc}. Set MUJOCO_GL to one "

@@ -162,7 +162,11 @@ def add_widowx(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefi
             rgba=PAD_RGBA,
             friction=[1.5, 0.02, 0.002],
             condim=4,
+            # The pads win the contact parameters (priority): stiff contact (time constant 5 ms, 2.5 physics
+            # steps) so that light objects do not creep out of the grasp, which MuJoCo's default 20 ms allows.
             priority=1,
+            solref=[0.005, 1.0],
+            solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
         )
     eq = spec.add_equality(name=f"{p}finger_coupling", type=mujoco.mjtEq.mjEQ_JOINT)
     eq.name1, eq.name2 = f"{p}right_finger", f"{p}left_finger"
