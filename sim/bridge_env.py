@@ -12,6 +12,8 @@ from typing import ClassVar
 import gymnasium as gym
 import mujoco
 import numpy as np
+
+from onevla.errors import ActionError, ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.controller import EEDeltaController, IKResult
 from onevla.sim.gl import render_error
@@ -26,8 +28,6 @@ from onevla.sim.objects import DISTRACTORS, OBJECTS
 from onevla.sim.robots.widowx import READY_ARM_Q, add_keyframes, robot_only_spec
 from onevla.sim.tabletop import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, _look_at_quat, build_scene
 from onevla.sim.tasks import get_task
-
-from onevla.errors import ActionError, ConfigError
 
 CONTROL_HZ = 5
 PHYSICS_HZ = 500

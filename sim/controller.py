@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import mink
 import mujoco
 import numpy as np
+
 from onevla.sim.robots.base import ArmInfo
 from onevla.sim.rotations import euler_xyz_matrix, rotation_angle
 

@@ -44,6 +44,7 @@ def chain_of_thought(phase: str, source: str, target: str, focus_name: str, focu
     subtask, motion = _PHASE_TEXT[phase]
     src, tgt = object_words(source), object_words(target)
     where = f"the {object_words(focus_name)} is {relative_position(focus_delta)} of the gripper"
+    head, tail = f"Subtask: {subtask.format(src=src, tgt=tgt)}.", f"Next: {motion.format(src=src, tgt=tgt)}."
     if phase in ("done", "retreat"):
-        return f"Subtask: {subtask.format(src=src, tgt=tgt)}. Next: {motion.format(src=src, tgt=tgt)}."
-    return f"Subtask: {subtask.format(src=src, tgt=tgt)}. {where.capitalize()}. Next: {motion.format(src=src, tgt=tgt)}."
+        return f"{head} {tail}"
+    return f"{head} {where.capitalize()}. {tail}"

@@ -16,10 +16,10 @@ A layout is a plain JSON-able dataclass, so an episode's scene is recorded next 
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from onevla.sim.objects import DISTRACTORS, OBJECTS
-from onevla.sim.tasks.base import BridgeTask
 
 from onevla.errors import ConfigError, SceneError
+from onevla.sim.objects import DISTRACTORS, OBJECTS
+from onevla.sim.tasks.base import BridgeTask
 
 SPLITS = ("train", "benchmark")
 LEVELS = ("none", "low", "full")

@@ -7,6 +7,7 @@ The workspace centre is `WORKSPACE_CENTER` in front of the base.
 
 import mujoco
 import numpy as np
+
 from onevla.sim.contracts import CAM_THIRD_PERSON, CAM_WRIST
 from onevla.sim.objects import DISTRACTORS, OBJECTS, add_object
 from onevla.sim.robots.base import ArmInfo

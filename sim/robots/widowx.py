@@ -8,6 +8,7 @@ scene sets. The two fingers are coupled by an equality constraint and driven by 
 
 import mujoco
 import numpy as np
+
 from onevla.sim.robots.base import ArmInfo
 
 NAME = "widowx"

@@ -1,0 +1,28 @@
+# The two set-up commands of the README. Each creates .venv on a fresh machine and installs what it needs.
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+# Main job: until the learning loop exists, the expert and random baselines on the Bridge benchmark.
+demo: $(STAMP)
+	$(VENV)/bin/onevla eval --policy expert random --suite bridge --split benchmark --out runs/demo
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(VENV)/bin/onevla bench --json runs/bench.json
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .ruff_cache
