@@ -239,10 +239,7 @@ class BridgeEnv(gym.Env):
             else:  # parked on the floor, spread out, out of every camera's view
                 pose = None
                 pos = (-0.6 - 0.2 * k, 0.0, PARK_Z)
-            yaw = pose.yaw if pose is not None else 0.0
-            qadr = self._free_qadr[name]
-            d.qpos[qadr : qadr + 3] = pos
-            d.qpos[qadr + 3 : qadr + 7] = (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
+            self._set_free_pose(name, np.array(pos), pose.yaw if pose is not None else 0.0)
         self.controller.reset(np.array(READY_ARM_Q), C.GRIPPER_OPEN)
         self._write_ctrl()
         mujoco.mj_forward(m, d)
@@ -255,6 +252,25 @@ class BridgeEnv(gym.Env):
             source_half=self._world_half(self.task.source, layout.source.yaw),
             target_half=self._world_half(self.task.target, layout.target.yaw),
         )
+
+    def _set_free_pose(self, name: str, pos_world: np.ndarray, yaw: float) -> None:
+        qadr, dadr = self._free_qadr[name], self._free_dadr[name]
+        self.data.qpos[qadr : qadr + 3] = pos_world
+        self.data.qpos[qadr + 3 : qadr + 7] = (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
+        self.data.qvel[dadr : dadr + 6] = 0.0
+
+    def set_object_pose(self, name: str, pos_base, yaw: float = 0.0) -> None:
+        """Place an object by hand (tests, viewers): position  [m] and yaw  [rad] in the base frame, at rest.
+
+        Runs `mj_forward`, so contacts and the metrics of `evaluate()` reflect the new pose at once."""
+        if name not in self._body:
+            raise ConfigError(f"no object {name!r} in this scene; objects: {', '.join(self._body)}")
+        pos_base = np.asarray(pos_base, dtype=float)
+        if pos_base.shape != (3,) or not np.all(np.isfinite(pos_base)) or not np.isfinite(yaw):
+            raise ConfigError(f"object pose must be a finite 3-vector and finite yaw; got {pos_base}, {yaw}")
+        p, R = self._T_base()
+        self._set_free_pose(name, p + R @ pos_base, yaw)
+        mujoco.mj_forward(self.model, self.data)
 
     def _world_half(self, name: str, yaw: float) -> np.ndarray:
         """Half extents along the base axes of the object's box at its starting yaw (SimplerEnv's AABB)."""
