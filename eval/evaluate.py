@@ -1,0 +1,132 @@
+"""`onevla eval`: closed-loop evaluation of policies on a suite, written as the report of report.py."""
+
+import dataclasses
+import json
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+
+from onevla.errors import ConfigError
+from onevla.eval.policies import POLICIES, make_policy
+from onevla.eval.report import EpisodeLog, summarize, write_summary
+from onevla.eval.rollout import run_episode
+from onevla.sim import registration
+from onevla.sim.contracts import MANI_MAX_STEPS
+from onevla.sim.layouts import LEVELS, N_BENCHMARK, SPLITS
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What to evaluate and where to write it."""
+
+    policy: tuple[str, ...] = ("expert",)  # policies to roll out; the first is the one under evaluation
+    suite: str = "bridge"  # a suite in onevla.sim.registration.SUITES
+    split: str = "benchmark"  # benchmark: the 24 fixed configurations per task; train: drawn layouts
+    episodes: int = N_BENCHMARK  # episodes per task; on the benchmark split episode i is configuration i % 24
+    tasks: tuple[str, ...] = ()  # restrict to these tasks (env ids or task names); empty: the whole suite
+    randomization: str = "full"  # randomisation level on the train split (none | low | full)
+    max_steps: int = MANI_MAX_STEPS  # episode cap (120, the OneVLA release; SimplerEnv uses 60)
+    image_size: int = 112  # [px] rendered observation size
+    seed: int = 0  # episode i of every task uses seed + i
+    out: str = "runs/eval"  # output directory (episodes.jsonl, summary.json, table.md, config.json)
+
+    def __post_init__(self):
+        if not self.policy:
+            raise ConfigError(f"policy needs at least one of {', '.join(POLICIES)}")
+        for name in self.policy:
+            if name not in POLICIES:
+                raise ConfigError(f"unknown policy {name!r}; valid policies: {', '.join(POLICIES)}")
+        if self.suite not in registration.SUITES:
+            raise ConfigError(f"unknown suite {self.suite!r}; valid suites: {', '.join(registration.SUITES)}")
+        if self.split not in SPLITS:
+            raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {self.split!r}")
+        if self.randomization not in LEVELS:
+            raise ConfigError(f"randomization must be one of {', '.join(LEVELS)}; got {self.randomization!r}")
+        if self.episodes <= 0:
+            raise ConfigError(f"episodes must be positive; got {self.episodes}")
+        if self.max_steps <= 0:
+            raise ConfigError(f"max_steps must be positive; got {self.max_steps}")
+        self.env_ids()  # validates `tasks`
+
+    def env_ids(self) -> list[str]:
+        suite = registration.SUITES[self.suite]
+        if not self.tasks:
+            return list(suite)
+        chosen = []
+        for t in self.tasks:
+            match = [e for e in suite if t in (e, e.split("/")[-1].split("-", 1)[-1].rsplit("-v", 1)[0])]
+            if not match:
+                raise ConfigError(f"task {t!r} is not in suite {self.suite!r}; valid: {', '.join(suite)}")
+            chosen += match
+        return chosen
+
+
+def code_revision() -> str:
+    """The git commit of the code (with '+dirty' when the tree has changes), or 'unknown'."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, timeout=10
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    if rev.returncode != 0:
+        return "unknown"
+    return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def evaluate(config: EvalConfig) -> dict:
+    """Run each (policy, task, seed) episode not yet in `out/episodes.jsonl`; write and return the summary."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
+    log = EpisodeLog(out / "episodes.jsonl")
+    done = log.done()
+    env_ids = config.env_ids()
+    seeds = [config.seed + i for i in range(config.episodes)]
+    started = time.perf_counter()
+    for env_id in env_ids:
+        env = gym.make(env_id, split=config.split, randomization=config.randomization,
+                       image_size=config.image_size, max_steps=config.max_steps)  # fmt: skip
+        try:
+            for name in config.policy:
+                policy = make_policy(name)
+                todo = [s for s in seeds if (name, env_id, s) not in done]
+                for seed in todo:
+                    result = run_episode(env, policy, seed)
+                    log.append({"policy": name, "env_id": env_id, "split": config.split, **result})
+                rs = [
+                    r
+                    for r in log.results
+                    if r["policy"] == name and r["env_id"] == env_id and r["seed"] in seeds
+                ]
+                rate = sum(r["success"] for r in rs) / max(len(rs), 1)
+                print(
+                    f"{env_id:42s} {name:8s} {len(rs):3d} episodes  success {100 * rate:5.1f} %", flush=True
+                )
+        finally:
+            env.close()
+    results = [
+        r
+        for r in log.results
+        if r["seed"] in seeds and r["env_id"] in env_ids and r["policy"] in config.policy
+    ]
+    meta = {
+        "suite": config.suite,
+        "split": config.split,
+        "randomization": config.randomization if config.split == "train" else "none",
+        "max_steps": config.max_steps,
+        "seeds": seeds,
+        "code_revision": code_revision(),
+        "wall_time_s": round(time.perf_counter() - started, 1),
+    }
+    summary = summarize(results, list(config.policy), env_ids, meta)
+    table = write_summary(out, summary)
+    print("\n" + table)
+    return summary

@@ -1,0 +1,142 @@
+"""The eval report: schema, resumability, baselines, NaN actions, reproducibility."""
+
+import json
+
+import numpy as np
+import pytest
+
+from onevla.errors import ConfigError
+from onevla.eval.evaluate import EvalConfig, evaluate
+from onevla.eval.policies import make_policy
+from onevla.eval.report import EpisodeLog, wilson_interval
+from onevla.eval.rollout import run_episode
+from onevla.sim import contracts as C
+
+TASK = "OneVLA/WidowX-PutCarrotOnPlate-v0"
+
+
+def _config(tmp_path, **kw) -> EvalConfig:
+    base = dict(policy=("expert", "random"), tasks=(TASK,), episodes=2, out=str(tmp_path / "ev"))
+    return EvalConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def carrot_env():
+    import gymnasium as gym
+
+    import onevla.sim.registration  # noqa: F401  (registers the OneVLA envs)
+
+    env = gym.make(TASK, split="benchmark", cameras=(C.CAM_THIRD_PERSON,))
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    summary = evaluate(EvalConfig(policy=("expert", "random"), tasks=(TASK,), episodes=2, out=str(out)))
+    return out, summary
+
+
+def test_report_writes_episodes_summary_and_table(report):
+    out, summary = report
+    lines = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(lines) == 4
+    assert {"policy", "env_id", "seed", "success", "steps", "failure_reason", "grasped_ever"} <= set(lines[0])
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk == json.loads(json.dumps(summary))
+    task = on_disk["tasks"][TASK]
+    assert {"success_rate", "episodes", "grasp_rate", "released_success_rate", "success_ci95"} <= set(task)
+    assert task["episodes"] == 2
+    assert set(on_disk["policies"]) == {"expert", "random"}
+    table = (out / "table.md").read_text()
+    assert "| expert |" in table and "| random |" in table and "PutCarrotOnPlate" in table
+    assert json.loads((out / "config.json").read_text())["policy"] == ["expert", "random"]
+
+
+def test_expert_row_beats_random_row(report):
+    _, summary = report
+    assert summary["policies"]["expert"]["tasks"][TASK]["success_rate"] == 1.0
+    assert summary["policies"]["random"]["tasks"][TASK]["success_rate"] == 0.0
+
+
+def test_rerun_skips_finished_episodes_and_counts_each_once(tmp_path):
+    config = _config(tmp_path, policy=("random",), max_steps=3)
+    evaluate(config)
+    log_path = tmp_path / "ev" / "episodes.jsonl"
+    before = log_path.read_text()
+    summary = evaluate(config)
+    assert log_path.read_text() == before
+    assert summary["tasks"][TASK]["episodes"] == 2
+
+
+def test_killed_eval_keeps_finished_episodes_and_reruns_the_partial_one(tmp_path):
+    config = _config(tmp_path, policy=("random",), max_steps=3)
+    evaluate(config)
+    log_path = tmp_path / "ev" / "episodes.jsonl"
+    first, second = log_path.read_text().splitlines()
+    log_path.write_text(first + "\n" + second[: len(second) // 2])  # killed while writing the second line
+    summary = evaluate(config)
+    lines = [json.loads(x) for x in log_path.read_text().splitlines()]
+    assert [x["seed"] for x in lines] == [0, 1]
+    assert lines[0] == json.loads(first)
+    assert summary["tasks"][TASK]["episodes"] == 2
+
+
+def test_same_seeds_give_identical_success_vectors(tmp_path):
+    a = evaluate(_config(tmp_path / "a", policy=("expert",), split="train", episodes=2))
+    b = evaluate(_config(tmp_path / "b", policy=("expert",), split="train", episodes=2))
+    assert a["tasks"][TASK]["seeds"] == b["tasks"][TASK]["seeds"]
+    la = [json.loads(x) for x in (tmp_path / "a" / "ev" / "episodes.jsonl").read_text().splitlines()]
+    lb = [json.loads(x) for x in (tmp_path / "b" / "ev" / "episodes.jsonl").read_text().splitlines()]
+    assert [x["success"] for x in la] == [x["success"] for x in lb]
+    assert la == lb
+
+
+class _NaNPolicy:
+    name = "nan"
+
+    def reset(self, env, seed):
+        pass
+
+    def act(self, obs):
+        a = np.zeros(C.ACTION_DIM, dtype=np.float32)
+        a[C.MANI_POS_SLICE.start] = np.nan
+        return a
+
+
+def test_nan_action_fails_the_episode_without_stepping(carrot_env):
+    result = run_episode(carrot_env, _NaNPolicy(), seed=0)
+    assert result["failure_reason"] == "nan_action"
+    assert not result["success"]
+    assert result["steps"] == 0
+    assert carrot_env.unwrapped.data.time == 0.0  # the simulator was never stepped
+
+
+def test_unknown_policy_suite_or_task_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="valid policies: expert, random"):
+        make_policy("nonsense")
+    with pytest.raises(ConfigError, match="valid policies"):
+        _config(tmp_path, policy=("nonsense",))
+    with pytest.raises(ConfigError, match="valid suites"):
+        _config(tmp_path, suite="nope")
+    with pytest.raises(ConfigError, match="PutCarrotOnPlate"):
+        _config(tmp_path, tasks=("FoldTheLaundry",))
+    with pytest.raises(ConfigError, match="episodes"):
+        _config(tmp_path, episodes=0)
+
+
+def test_wilson_interval_brackets_the_rate():
+    lo, hi = wilson_interval(24, 24)
+    assert 0.85 < lo < 1.0 and hi == 1.0
+    lo, hi = wilson_interval(12, 24)
+    assert lo < 0.5 < hi
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_episode_log_ignores_a_truncated_line(tmp_path):
+    path = tmp_path / "episodes.jsonl"
+    path.write_text('{"policy": "expert", "env_id": "x", "seed": 0}\n{"policy": "exp')
+    log = EpisodeLog(path)
+    assert log.done() == {("expert", "x", 0)}
+    assert path.read_text().endswith("}\n")

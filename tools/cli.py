@@ -1,0 +1,31 @@
+"""The `onevla` command line: one entry point, a verb per job, each verb a frozen dataclass config (tyro).
+
+`onevla eval --policy expert random --suite bridge --out runs/eval`, `onevla bench --json runs/bench.json`.
+The resolved config is saved next to every output by the verb itself.
+"""
+
+import tyro
+
+from onevla.eval.evaluate import EvalConfig, evaluate
+
+
+def _commands() -> dict:
+    """Verb -> (config class, function). Imported here so `onevla --help` lists every verb."""
+    from onevla.tools.bench import BenchConfig, bench_main
+
+    return {"eval": (EvalConfig, evaluate), "bench": (BenchConfig, bench_main)}
+
+
+def main(argv: list[str] | None = None) -> None:
+    commands = _commands()
+    config = tyro.extras.subcommand_cli_from_dict(
+        {verb: cls for verb, (cls, _) in commands.items()}, prog="onevla", args=argv
+    )
+    for cls, run in commands.values():
+        if isinstance(config, cls):
+            run(config)
+            return
+
+
+if __name__ == "__main__":
+    main()
