@@ -8,14 +8,18 @@ where the real shape is round, a visual-only capsule or ellipsoid dresses it.
 """
 
 from dataclasses import dataclass
+from functools import cache
 
 import mujoco
+import numpy as np
+import trimesh
 
 BOX = mujoco.mjtGeom.mjGEOM_BOX
 CYL = mujoco.mjtGeom.mjGEOM_CYLINDER
 CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
 ELLIPSOID = mujoco.mjtGeom.mjGEOM_ELLIPSOID
 SPHERE = mujoco.mjtGeom.mjGEOM_SPHERE
+MESH = mujoco.mjtGeom.mjGEOM_MESH
 
 VISUAL_GROUP = 1  # geoms that are seen but never collide
 COLLISION_GROUP = 0
@@ -31,6 +35,8 @@ class Part:
     collide: bool = True
     colour_key: str = "main"  # which of the object's colours paints it
     quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    mesh: str | None = None  # for MESH parts: a name in MESHES (visual only)
+    visible: bool = True  # False: a collision proxy hidden under the visual parts that dress it
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,17 @@ def _half_z(p: Part) -> float:
         return p.size[0]
     return p.size[2]
 
+
+@cache
+def _carrot_cone() -> trimesh.Trimesh:
+    """A tapered carrot, tip toward +x, centred on its length (0.1 m long, 2.9 cm across the top)."""
+    cone = trimesh.creation.cone(radius=0.0145, height=0.1, sections=24)
+    cone.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    cone.apply_translation([-0.05, 0, 0])
+    return cone
+
+
+MESHES = {"carrot_cone": _carrot_cone}  # name -> builder of a watertight visual mesh  [m]
 
 _ORANGE = (0.93, 0.45, 0.1, 1.0)
 _BASKET_INNER = (0.07, 0.06)  # [m] inner half sizes of the basket floor
@@ -109,8 +126,8 @@ OBJECTS: dict[str, ObjectType] = {
         ObjectType(
             "carrot",
             parts=(
-                Part(BOX, (0.045, 0.013, 0.013)),
-                Part(CAPSULE, (0.0145, 0.036, 0), collide=False, quat=(0.7071068, 0, 0.7071068, 0)),
+                Part(BOX, (0.045, 0.013, 0.013), visible=False),
+                Part(MESH, (0, 0, 0), collide=False, mesh="carrot_cone"),
                 Part(
                     CAPSULE,
                     (0.006, 0.008, 0),
@@ -152,7 +169,7 @@ OBJECTS: dict[str, ObjectType] = {
         ObjectType(
             "eggplant",
             parts=(
-                Part(BOX, (0.04, 0.017, 0.017)),
+                Part(BOX, (0.04, 0.017, 0.017), visible=False),
                 Part(ELLIPSOID, (0.045, 0.019, 0.018), collide=False),
                 Part(
                     CYL,
@@ -209,14 +226,21 @@ def add_object(spec: mujoco.MjSpec, obj: ObjectType, body_name: str) -> mujoco.M
     body.add_freejoint(name=f"{body_name}/free")
     mass_each = obj.mass / sum(p.collide for p in obj.parts)
     for i, p in enumerate(obj.parts):
+        if p.mesh is not None and spec.mesh(p.mesh) is None:
+            mesh = MESHES[p.mesh]()
+            spec.add_mesh(
+                name=p.mesh, uservert=mesh.vertices.ravel().tolist(), userface=mesh.faces.ravel().tolist()
+            )
         g = body.add_geom(
             name=f"{body_name}/{i}",
             type=p.type,
             size=list(p.size),
             pos=list(p.pos),
             quat=list(p.quat),
-            rgba=list(obj.colours[p.colour_key]),
+            rgba=[*obj.colours[p.colour_key][:3], obj.colours[p.colour_key][3] if p.visible else 0.0],
         )
+        if p.mesh is not None:
+            g.meshname = p.mesh
         if p.collide:
             g.mass = mass_each
             g.friction = [obj.friction, 0.01, 0.001]
