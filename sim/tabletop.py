@@ -21,7 +21,7 @@ TABLE_RGBA = (0.55, 0.42, 0.3, 1.0)
 FLOOR_Z = -0.75  # [m]
 PARK_Z = FLOOR_Z + 0.1  # [m] unused distractors rest on the floor under the table, out of view
 
-THIRD_PERSON_POS = (-0.16, -0.22, 0.52)  # [m] behind and above the arm's right shoulder
+THIRD_PERSON_POS = (-0.05, -0.38, 0.50)  # [m] above and to the right of the arm's shoulder
 THIRD_PERSON_LOOKAT = (0.32, 0.0, 0.0)
 THIRD_PERSON_FOVY = 45.0  # [deg] MuJoCo's camera fovy is always in degrees
 WRIST_FOVY = 75.0  # [deg]
