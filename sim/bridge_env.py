@@ -35,6 +35,12 @@ SUBSTEPS = PHYSICS_HZ // CONTROL_HZ
 SETTLE_STEPS = 100  # physics steps after placing objects, before the first observation (0.2 s)
 MOVED_THRESHOLD = 0.03  # [m] SimplerEnv's xy displacement for "moved an object"
 SUCCESS_XY_MARGIN = 0.003  # [m] SimplerEnv's slack on the xy rule
+# MuJoCo warnings after which mj_step has reset the data (bad qpos, qvel or qacc).
+_DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
 INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))  # printable ASCII, with the space
 MAX_INSTRUCTION_LEN = 512
 
@@ -177,7 +183,7 @@ class BridgeEnv(gym.Env):
         )
         self._track.ik_failures += not ik.ok
         self._write_ctrl()
-        badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        warnings_before = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
         # The joint targets move linearly from the previous command to the new one over the control period
         # (ManiSkill's interpolating PD controller): a jump would kick the wrist hard enough to shake a
         # grasped object out of the fingers.
@@ -185,9 +191,11 @@ class BridgeEnv(gym.Env):
         for i in range(SUBSTEPS):
             d.ctrl[self._arm_act] = q_from + (i + 1) * q_step
             mujoco.mj_step(m, d)
-        # mj_step resets the data itself when the accelerations blow up; the warning counter tells us so that
-        # a divergence is never mistaken for a fresh start.
-        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > badqacc or not (
+        # mj_step resets the data itself when the positions, velocities or accelerations blow up (the reset
+        # clears the counters before counting the new warning); a changed counter tells us so that a
+        # divergence is never mistaken for a fresh start.
+        warnings_after = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
+        if warnings_after != warnings_before or not (
             np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
         ):
             self._track.diverged = True

@@ -18,7 +18,7 @@ from onevla.sim.robots.base import ArmInfo
 from onevla.sim.rotations import euler_xyz_matrix, rotation_angle
 
 CLAMP_RADIUS = 0.04  # [m] how far the target may lead the measured tool centre
-IK_ITERATIONS = 2  # differential IK solves per control step (the second removes linearisation error)
+IK_ITERATIONS = 1  # differential IK solves per control step (the residual carries over to the next step)
 IK_POS_TOL = 0.01  # [m] residual above which a target counts as unreachable and the command is held
 IK_ROT_TOL = 0.1  # [rad]
 POSTURE_COST = 1e-3  # keeps the redundant directions near home without pulling the tool centre
@@ -104,14 +104,20 @@ class EEDeltaController:
             # stack must not escape either: the arm keeps its previous command.
             return IKResult(False, "ik_infeasible", *self._residual(self.q_cmd))
         q_new = self.configuration.q[self._arm_qadr].copy()
-        pos_res, rot_res = self._residual(q_new)
+        pos_res, rot_res = self._residual_now()  # integrate_inplace left the kinematics at q_new
         if pos_res > IK_POS_TOL or rot_res > IK_ROT_TOL or not np.all(np.isfinite(q_new)):
             return IKResult(False, "ik_unreachable", pos_res, rot_res)
         self.q_cmd = q_new
         return IKResult(True, None, pos_res, rot_res)
 
     def _residual(self, arm_q: np.ndarray) -> tuple[float, float]:
-        pos, R = self.fk(arm_q)
+        self.configuration.update(self._ik_q(arm_q))
+        return self._residual_now()
+
+    def _residual_now(self) -> tuple[float, float]:
+        """Tool centre to target  [m], [rad] at the configuration's current kinematics."""
+        data = self.configuration.data
+        pos, R = data.site_xpos[self._tcp_id], data.site_xmat[self._tcp_id].reshape(3, 3)
         return float(np.linalg.norm(pos - self.pos_target)), rotation_angle(R.T @ self.R_target)
 
     def _ik_q(self, arm_q: np.ndarray) -> np.ndarray:

@@ -210,16 +210,17 @@ def widowx_info(prefix: str = "") -> ArmInfo:
 
 
 def add_keyframes(spec: mujoco.MjSpec, info: ArmInfo) -> mujoco.MjModel:
-    """Add the `home` and `ready` keyframes (other bodies at their default poses) and compile."""
+    """Add the `home` (ROBOTS.md, fingers closed) and `ready` (gripper open) keyframes, other bodies at their
+    default poses, and compile."""
     model = spec.compile()
-    for key, arm_q in (("home", HOME_ARM_Q), ("ready", READY_ARM_Q)):
+    for key, arm_q, gripper_cmd in (("home", HOME_ARM_Q, -1.0), ("ready", READY_ARM_Q, 1.0)):
         qpos = model.qpos0.copy()
         ctrl = np.zeros(model.nu)
-        for joint, value in joint_positions(info, arm_q, gripper_cmd=1.0).items():
+        for joint, value in joint_positions(info, arm_q, gripper_cmd=gripper_cmd).items():
             qpos[model.joint(joint).qposadr[0]] = value
         for act, value in zip(info.arm_actuators, arm_q, strict=True):
             ctrl[model.actuator(act).id] = value
-        ctrl[model.actuator(info.gripper_actuator).id] = info.finger_target(1.0)
+        ctrl[model.actuator(info.gripper_actuator).id] = info.finger_target(gripper_cmd)
         spec.add_key(name=key, qpos=qpos.tolist(), ctrl=ctrl.tolist())
     return spec.compile()
 

@@ -1,0 +1,117 @@
+"""Faults inside a step: diverging physics and failing IK (RELIABILITY.md, Simulation)."""
+
+import mink
+import numpy as np
+import pytest
+
+import onevla.sim.controller
+from onevla.sim.registration import SUITES
+
+BRIDGE_ENV_IDS = SUITES["bridge"]
+ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
+READY = {"split": "train", "randomization": "none"}
+
+
+def _free_joint(u, body: str) -> tuple[int, int]:
+    """qpos and qvel addresses of a free body's joint."""
+    jnt = u.model.body_jntadr[u.model.body(body).id]
+    return u.model.jnt_qposadr[jnt], u.model.jnt_dofadr[jnt]
+
+
+def _nan_object_qpos(u):
+    u.data.qpos[_free_joint(u, u.task.source)[0]] = np.nan
+
+
+def _nan_object_qvel(u):
+    u.data.qvel[_free_joint(u, u.task.source)[1]] = np.nan
+
+
+def _huge_arm_qvel(u):
+    dofs = [u.model.jnt_dofadr[u.model.joint(j).id] for j in u.arm.arm_joints]
+    u.data.qvel[dofs] = 1e6  # [rad/s] finite, but the accelerations overflow (MuJoCo's bad-qacc warning)
+
+
+# MuJoCo answers each of these by resetting the data inside mj_step (bad qpos, qvel, qacc warnings): the
+# state after the step is finite and looks like a fresh start unless the env notices.
+BLOW_UPS = {
+    "nan_object_qpos": _nan_object_qpos,
+    "nan_object_qvel": _nan_object_qvel,
+    "huge_qvel": _huge_arm_qvel,
+}
+
+
+@pytest.mark.parametrize("blow_up", tuple(BLOW_UPS))
+@pytest.mark.parametrize("env_id", BRIDGE_ENV_IDS)
+def test_diverged_physics_ends_the_episode_as_failed_not_as_a_reset(shared_env, mani_action, env_id, blow_up):
+    env = shared_env(env_id, **READY)
+    u = env.unwrapped
+    env.reset(seed=0)
+    for _ in range(2):
+        *_, terminated, _, info = env.step(mani_action())
+        assert not terminated and info["failure_reason"] is None
+    BLOW_UPS[blow_up](u)
+    _, reward, terminated, truncated, info = env.step(mani_action())
+    assert terminated and not truncated
+    assert info["failure_reason"] == "diverged"
+    assert not info["success"] and not info["released_success"] and reward == 0.0
+    assert info["elapsed_steps"] == 3 and info["episode_seed"] == 0
+    # The episode stays over: the next step is still the same diverged episode, counting on.
+    _, _, terminated, _, info = env.step(mani_action())
+    assert terminated and info["failure_reason"] == "diverged" and info["elapsed_steps"] == 4
+
+
+def test_unreachable_target_holds_command_and_never_makes_nan(shared_env, mani_action):
+    """40 steps of +5 cm along x run far past the arm's reach with the gripper pointing down."""
+    env = shared_env(ENV_ID, **READY)
+    u = env.unwrapped
+    env.reset(seed=0)
+    arm_ctrl = [u.model.actuator(a).id for a in u.arm.arm_actuators]
+    flagged = 0
+    for _ in range(40):
+        q_before = u.controller.q_cmd.copy()
+        *_, info = env.step(mani_action(dx=0.05))
+        assert np.all(np.isfinite(u.controller.q_cmd))
+        assert np.all(np.isfinite(u.data.ctrl)) and np.all(np.isfinite(u.data.qpos))
+        if not info["ik_ok"]:
+            flagged += 1
+            assert info["ik_flag"] == "ik_unreachable"
+            np.testing.assert_array_equal(u.controller.q_cmd, q_before)
+            np.testing.assert_array_equal(u.data.ctrl[arm_ctrl], q_before)
+        else:
+            assert info["ik_flag"] is None
+    assert flagged > 0
+    assert info["ik_failures"] == flagged
+
+
+def _raise_no_solution(*args, **kwargs):
+    raise mink.NoSolutionFound("daqp")
+
+
+def _raise_assertion(*args, **kwargs):
+    raise AssertionError("solver internal assertion")
+
+
+def _return_nan(configuration, *args, **kwargs):
+    return np.full(configuration.model.nv, np.nan)
+
+
+@pytest.mark.parametrize(
+    "fake_solve_ik", [_raise_no_solution, _raise_assertion, _return_nan], ids=["no_solution", "assert", "nan"]
+)
+def test_infeasible_ik_holds_command_without_raising(shared_env, mani_action, monkeypatch, fake_solve_ik):
+    env = shared_env(ENV_ID, **READY)
+    u = env.unwrapped
+    env.reset(seed=0)
+    env.step(mani_action(dx=0.01))
+    q_before = u.controller.q_cmd.copy()
+    arm_ctrl = [u.model.actuator(a).id for a in u.arm.arm_actuators]
+    monkeypatch.setattr(onevla.sim.controller.mink, "solve_ik", fake_solve_ik)
+    _, _, terminated, _, info = env.step(mani_action(dx=0.01))  # must not raise
+    assert not info["ik_ok"] and info["ik_flag"] == "ik_infeasible"
+    assert not terminated
+    np.testing.assert_array_equal(u.controller.q_cmd, q_before)
+    np.testing.assert_array_equal(u.data.ctrl[arm_ctrl], q_before)
+    assert np.all(np.isfinite(u.data.qpos))
+    monkeypatch.undo()
+    *_, info = env.step(mani_action(dx=0.01))
+    assert info["ik_ok"]  # the controller recovers once the solver does

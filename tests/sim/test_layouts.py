@@ -1,0 +1,107 @@
+"""Episode layouts: the 24 fixed benchmark configurations and the drawn training layouts (DESIGN.md 3.3)."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from onevla.sim.layouts import FOOTPRINT_MARGIN, GRID_HALF, N_BENCHMARK, TRAIN_HALF, footprints_overlap
+from onevla.sim.tabletop import WORKSPACE_CENTER
+from onevla.sim.tasks import TASKS
+
+TASK_NAMES = tuple(TASKS)
+TRAIN_SEEDS = range(30)
+
+
+def _env_id(task_name: str) -> str:
+    return TASKS[task_name].env_id("WidowX")
+
+
+def _in_training_square(pose) -> bool:
+    return bool(np.all(np.abs(np.array([pose.x, pose.y]) - WORKSPACE_CENTER) <= TRAIN_HALF + 1e-12))
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_benchmark_has_24_configurations_identical_across_constructions(shared_env, make_env, task_name):
+    env_a, env_b = (
+        shared_env(_env_id(task_name), split="benchmark"),
+        make_env(_env_id(task_name), split="benchmark"),
+    )
+    layouts = []
+    for seed in range(N_BENCHMARK):
+        env_a.reset(seed=seed)
+        env_b.reset(seed=seed)
+        assert env_a.unwrapped.layout_dict() == env_b.unwrapped.layout_dict()
+        layouts.append(env_a.unwrapped.layout)
+    assert N_BENCHMARK == 24
+    assert [layout.config_index for layout in layouts] == list(range(24))
+    configs = {(lo.source.x, lo.source.y, lo.source.yaw, lo.target.x, lo.target.y) for lo in layouts}
+    assert len(configs) == 24
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_benchmark_configurations_are_corner_pairs_of_the_simplerenv_square(shared_env, task_name):
+    """Every ordered pair of distinct corners of the +-7.5 cm square, with each of the two source yaws, once:
+    plain arithmetic, so the same on every machine."""
+    task = TASKS[task_name]
+    env = shared_env(_env_id(task_name), split="benchmark")
+    corners = [
+        tuple(np.round(WORKSPACE_CENTER + GRID_HALF * np.array(c), 9))
+        for c in itertools.product((-1, 1), repeat=2)
+    ]
+    seen = []
+    for seed in range(N_BENCHMARK):
+        env.reset(seed=seed)
+        lo = env.unwrapped.layout
+        src = tuple(np.round((lo.source.x, lo.source.y), 9))
+        tgt = tuple(np.round((lo.target.x, lo.target.y), 9))
+        assert src in corners and tgt in corners and src != tgt
+        assert lo.source.yaw in task.source_yaws and lo.target.yaw == 0.0
+        seen.append((src, tgt, lo.source.yaw))
+    expected = {(s, t, yaw) for s in corners for t in corners if s != t for yaw in task.source_yaws}
+    assert sorted(seen) == sorted(expected)
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_benchmark_footprints_never_overlap_and_lie_inside_training_ranges(shared_env, task_name):
+    task = TASKS[task_name]
+    env = shared_env(_env_id(task_name), split="benchmark")
+    for seed in range(N_BENCHMARK):
+        env.reset(seed=seed)
+        lo = env.unwrapped.layout
+        # Margin 0, not the sampler's FOOTPRINT_MARGIN: the spoon turned a quarter turn ends exactly 1 cm
+        # from the towel, on that margin's boundary.
+        assert not footprints_overlap(task.source, lo.source, task.target, lo.target, margin=0.0)
+        assert _in_training_square(lo.source) and _in_training_square(lo.target)
+        assert -np.pi / 2 <= lo.source.yaw <= np.pi / 2  # the training yaw range of the source
+        for name, pose in ((task.source, lo.source), (task.target, lo.target)):  # not pushed while settling
+            pos, _ = env.unwrapped.object_pose(name)
+            assert np.linalg.norm(pos[:2] - (pose.x, pose.y)) < 0.005, (seed, name)
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_full_training_layouts_never_overlap_and_are_reproducible(shared_env, make_env, task_name):
+    """30 seeds at level full: no two placed objects overlap (also after the physics settles them), and a
+    second env draws the same layout from the same seed."""
+    task = TASKS[task_name]
+    kwargs = {"split": "train", "randomization": "full"}
+    env_a, env_b = shared_env(_env_id(task_name), **kwargs), make_env(_env_id(task_name), **kwargs)
+    n_distractors = 0
+    for seed in TRAIN_SEEDS:
+        env_a.reset(seed=seed)
+        env_b.reset(seed=seed)
+        assert env_a.unwrapped.layout_dict() == env_b.unwrapped.layout_dict()
+        lo = env_a.unwrapped.layout
+        placed = {task.source: lo.source, task.target: lo.target, **lo.distractors}
+        n_distractors += len(lo.distractors)
+        for (name_a, pose_a), (name_b, pose_b) in itertools.combinations(placed.items(), 2):
+            assert not footprints_overlap(name_a, pose_a, name_b, pose_b, FOOTPRINT_MARGIN), (
+                seed,
+                name_a,
+                name_b,
+            )
+        assert _in_training_square(lo.source) and _in_training_square(lo.target)
+        for name, pose in placed.items():  # nothing was pushed aside while settling
+            pos, _ = env_a.unwrapped.object_pose(name)
+            assert np.linalg.norm(pos[:2] - (pose.x, pose.y)) < 0.005, (seed, name)
+    assert n_distractors > 0  # level full does place distractors, so their checks ran

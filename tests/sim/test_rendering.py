@@ -1,0 +1,50 @@
+"""Choosing the GL backend in a fresh process (mujoco reads MUJOCO_GL once, at its first import): a working
+one when unset, a clear error when unusable, never a hang (the subprocess timeout proves it)."""
+
+import json
+import os
+import subprocess
+import sys
+
+from onevla.sim.gl import VALID_BACKENDS
+
+TIMEOUT = 120  # [s] a hung backend fails the test instead of the run
+
+_SCRIPT = """
+import json, os
+try:
+    import gymnasium as gym
+    import onevla.sim.registration
+    env = gym.make("OneVLA/WidowX-PutCarrotOnPlate-v0", image_size=56, cameras=("third_person",))
+    obs, _ = env.reset(seed=0)
+    image = obs["images"]["third_person"]
+    print(json.dumps({"backend": os.environ.get("MUJOCO_GL"), "mean": float(image.mean()),
+                      "std": float(image.std())}))
+except Exception as exc:
+    print(json.dumps({"error": type(exc).__name__, "message": str(exc)}))
+"""
+
+
+def _run_fresh(mujoco_gl: str | None) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    if mujoco_gl is not None:
+        env["MUJOCO_GL"] = mujoco_gl
+    done = subprocess.run(
+        [sys.executable, "-c", _SCRIPT], env=env, capture_output=True, text=True, timeout=TIMEOUT, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_unset_mujoco_gl_on_headless_machine_picks_a_working_backend():
+    result = _run_fresh(None)
+    assert "error" not in result, result
+    assert result["backend"] in VALID_BACKENDS
+    assert result["mean"] > 20 and result["std"] > 5  # a scene, not a black or blank frame
+
+
+def test_unknown_mujoco_gl_is_a_render_error_naming_the_variable():
+    result = _run_fresh("bogus")
+    assert result.get("error") == "RenderError", result
+    assert "MUJOCO_GL" in result["message"] and "bogus" in result["message"]
+    assert all(backend in result["message"] for backend in VALID_BACKENDS)

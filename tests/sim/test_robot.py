@@ -1,0 +1,71 @@
+"""The WidowX model against ROBOTS.md: joint limits, integrator, home keyframe, gravity sag, mass."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from onevla.sim.robots.widowx import HOME_ARM_Q, add_keyframes, robot_only_spec, widowx_info
+
+# ROBOTS.md, WidowX 250 6-DoF table  [rad] / [m].
+ROBOTS_MD_RANGES = {
+    "waist": (-3.14158, 3.14158),
+    "shoulder": (-1.88496, 1.98968),
+    "elbow": (-2.14675, 1.6057),
+    "forearm_roll": (-3.14158, 3.14158),
+    "wrist_angle": (-1.74533, 2.14675),
+    "wrist_rotate": (-3.14158, 3.14158),
+    "left_finger": (0.015, 0.037),
+    "right_finger": (-0.037, -0.015),
+}
+# ROBOTS.md home: waist, shoulder, elbow, forearm_roll, wrist_angle, wrist_rotate, left, right finger.
+ROBOTS_MD_HOME = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0, 0.015, -0.015)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    info = widowx_info()
+    return add_keyframes(robot_only_spec(), info), info
+
+
+@pytest.mark.parametrize("joint", tuple(ROBOTS_MD_RANGES))
+def test_compiled_joint_range_matches_robots_md_in_radians(robot, joint):
+    """MjSpec defaults to degrees; a range given in radians without radians set would compile tiny."""
+    model, _ = robot
+    j = model.joint(joint)
+    assert model.jnt_limited[j.id]
+    np.testing.assert_allclose(model.jnt_range[j.id], ROBOTS_MD_RANGES[joint], atol=1e-9)
+
+
+def test_robot_model_uses_implicitfast(robot):
+    model, _ = robot
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+
+
+def test_home_keyframe_is_robots_md_home(robot):
+    model, info = robot
+    key = model.key("home").id
+    qpos = [model.key_qpos[key, model.joint(j).qposadr[0]] for j in (*info.arm_joints, *info.finger_joints)]
+    np.testing.assert_allclose(qpos, ROBOTS_MD_HOME, atol=1e-9)
+    np.testing.assert_allclose(HOME_ARM_Q, ROBOTS_MD_HOME[:6], atol=1e-12)
+    ctrl = [model.key_ctrl[key, model.actuator(a).id] for a in info.arm_actuators]
+    np.testing.assert_allclose(ctrl, ROBOTS_MD_HOME[:6], atol=1e-9)
+
+
+def test_tool_centre_sags_less_than_3mm_at_home_under_gravity(robot):
+    """Gains and integrator: 1.5 s holding the home command, compared with the kinematic tool centre."""
+    model, info = robot
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    mujoco.mj_forward(model, data)
+    tcp = model.site(info.tcp_site).id
+    tcp_kinematic = data.site_xpos[tcp].copy()
+    for _ in range(int(1.5 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    assert np.linalg.norm(model.opt.gravity) > 9.0  # gravity is on
+    assert np.linalg.norm(data.site_xpos[tcp] - tcp_kinematic) < 0.003
+
+
+def test_arm_mass_is_that_of_a_widowx_250(robot):
+    """ROBOTS.md: about 2.2 kg for the moving links (the base is bolted down)."""
+    model, _ = robot
+    assert 1.5 <= model.body_subtreemass[model.body("shoulder_link").id] <= 3.0

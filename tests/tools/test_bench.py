@@ -1,0 +1,50 @@
+"""`onevla bench`: the result's shape and the config checks. No timing is asserted (machines differ)."""
+
+import json
+import math
+
+import pytest
+
+from onevla.errors import ConfigError
+from onevla.tools.bench import GOALS, BenchConfig, bench_main
+
+EXPECTED_GOALS = {"env_step_overhead": 1.05, "render_overhead": 1.1, "ik_ms": 0.15}
+
+
+def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, capsys):
+    path = tmp_path / "out" / "bench.json"  # the parent folder does not exist yet
+    bench_main(BenchConfig(steps=5, blocks=2, json=str(path)))
+
+    result = json.loads(path.read_text())
+    assert set(result) == {"metrics", "blocks", "config", "versions"}
+    assert set(result["metrics"]) == set(EXPECTED_GOALS) == set(GOALS)
+    for name, metric in result["metrics"].items():
+        assert math.isfinite(metric["value"]) and metric["value"] > 0, name
+        assert metric["goal"] == EXPECTED_GOALS[name]
+        assert isinstance(metric["ok"], bool)
+        assert metric["ok"] == (metric["value"] <= metric["goal"])
+        assert metric["unit"] in ("ratio", "ms")
+        assert len(result["blocks"][name]) == 2  # one value per block
+    assert result["config"]["steps"] == 5 and result["config"]["blocks"] == 2
+    assert {"mujoco", "mink", "numpy", "cpu_count", "MUJOCO_GL"} <= set(result["versions"])
+
+    table = capsys.readouterr().out
+    for name in EXPECTED_GOALS:
+        assert name in table
+
+
+@pytest.mark.parametrize(
+    "field",
+    [
+        {"steps": 0},
+        {"blocks": 0},
+        {"task": "NoSuchTask"},
+        {"image_size": 100},
+        {"image_size": 0},
+        {"json": ""},
+    ],
+    ids=lambda f: "-".join(f"{k}={v}" for k, v in f.items()),
+)
+def test_invalid_bench_config_raises_config_error(field):
+    with pytest.raises(ConfigError):
+        BenchConfig(**field)

@@ -1,0 +1,297 @@
+"""`onevla bench`: how much the simulator's hot paths cost beyond the bare MuJoCo and mink calls they wrap.
+
+Absolute timings depend on the machine (software GL here, DESIGN.md 4), so every metric is a ratio measured
+side by side in one run, or a per-call cost with a loose goal: a regression in our own code shows up as a
+ratio above its goal on any machine.
+
+- `env_step_overhead`: `env.step(action)` over the sum of its bare pieces, replayed on the same compiled
+  model: the controller's IK for the same target from the same command, 100 bare `mj_step` substeps from
+  the same physics state, and a bare shadowless render of each observed camera. Everything else a step
+  does (validation, control interpolation, metrics, the state vector, wrappers) is the overhead.
+- `render_overhead`: the env's own render of one frame (what observations pay) over a bare
+  `mujoco.Renderer` with shadows off drawing the same camera from the same model and data.
+- `ik_ms`: milliseconds per control step's IK (`controller.solve()`), the median over back-to-back solves
+  of the IK problems the measured steps posed (inside a step, right after rendering, the same solve takes
+  about twice as long here: recorded as `ik_in_step_ms` in the blocks).
+
+Blocks interleave the env and the bare pieces step by step so machine noise hits both; each block gives a
+ratio and the metric is the median over blocks.
+"""
+
+import importlib.metadata
+import json
+import os
+import statistics
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from onevla.errors import ConfigError
+from onevla.sim.tasks import get_task
+
+GOALS = {"env_step_overhead": 1.05, "render_overhead": 1.1, "ik_ms": 0.15}  # value <= goal is ok
+UNITS = {"env_step_overhead": "ratio", "render_overhead": "ratio", "ik_ms": "ms"}
+ROBOT = "WidowX"  # the env ids are "OneVLA/<robot>-<task>-v0"
+SEED = 0  # first episode seed; each later episode takes the next one
+WARMUP_STEPS = 3  # untimed env steps (and replays) before the first block: caches, lazy allocations
+RENDER_REPS = 25  # renders of every camera per block, env and bare alternately, for render_overhead
+IK_PASSES = 3  # back-to-back solves of each block's recorded IK problems, for ik_ms
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What `onevla bench` measures and where it writes; the defaults take well under a minute here."""
+
+    task: str = "PutCarrotOnPlate"  # a name in onevla.sim.tasks.TASKS
+    image_size: int = 112  # [px] square observation images; a multiple of 28, as for the env
+    steps: int = 60  # env steps per measured block, driven by the scripted expert (untimed resets)
+    blocks: int = 5  # interleaved repetitions; each metric is the median over blocks
+    json: str | None = None  # path for the results as JSON (parent folders are created); None: print only
+
+    def __post_init__(self):
+        get_task(self.task)
+        if self.image_size <= 0 or self.image_size % 28:
+            raise ConfigError(
+                f"image_size must be a positive multiple of 28 (Qwen2.5-VL's merged patch); "
+                f"got {self.image_size}"
+            )
+        for name in ("steps", "blocks"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"BenchConfig.{name} must be at least 1; got {getattr(self, name)}")
+        if self.json is not None and not self.json.strip():
+            raise ConfigError("BenchConfig.json must be a file path or None; got an empty string")
+
+
+class _BareStep:
+    """The bare pieces of one `BridgeEnv.step`, replayed on the env's own model with a separate MjData.
+
+    `replay` is called right after the env stepped, with what the step started from; it times the same IK
+    problem, the same physics from the same state and the same cameras, and leaves the env as it found it.
+    """
+
+    def __init__(self, env):
+        import mujoco  # after onevla.sim chose the GL backend (DESIGN.md 4)
+
+        self.env = env  # the unwrapped BridgeEnv
+        self.data = mujoco.MjData(env.model)
+        self.renderer = mujoco.Renderer(env.model, env.config.image_size, env.config.image_size)
+        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        # Everything mj_step reads: physics, controls, applied forces, the solver's warm start.
+        self.state_sig = mujoco.mjtState.mjSTATE_INTEGRATION
+        self.state = np.empty(mujoco.mj_stateSize(env.model, self.state_sig))
+        self.q_cmd = np.zeros(0)  # [rad] the controller's command before the step
+        self.q_ik = np.zeros(0)  # the IK configuration before the step (fingers included)
+        self.ik_problems: list[tuple] = []  # (q_cmd, q_ik, pos_target, R_target) of each replayed step
+
+    def before_step(self) -> None:
+        """Record what the env step starts from (untimed)."""
+        import mujoco
+
+        env = self.env
+        mujoco.mj_getState(env.model, env.data, self.state, self.state_sig)
+        self.q_cmd = env.controller.q_cmd.copy()
+        self.q_ik = env.controller.configuration.q.copy()
+
+    def replay(self) -> tuple[float, float, float]:
+        """Seconds of the step's IK, of its 100 bare substeps and of a bare render of its cameras."""
+        import mujoco
+
+        from onevla.sim.bridge_env import SUBSTEPS
+
+        env, ctrl = self.env, self.env.controller
+        # The IK problem the step solved: its target (set by apply, unchanged by solve) from the old command.
+        problem = (self.q_cmd, self.q_ik, ctrl.pos_target.copy(), ctrl.R_target.copy())
+        self.ik_problems.append(problem)
+        t_ik = self._time_solves([problem])[0]
+
+        m, d = env.model, self.data
+        mujoco.mj_setState(m, d, self.state, self.state_sig)
+        d.ctrl[:] = env.data.ctrl  # the step's final targets (the env interpolates toward them)
+        t0 = time.perf_counter()
+        for _ in range(SUBSTEPS):
+            mujoco.mj_step(m, d)
+        t_physics = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        for camera in env.config.cameras:
+            self.renderer.update_scene(d, camera=camera)
+            self.renderer.render()
+        t_render = time.perf_counter() - t0
+        return t_ik, t_physics, t_render
+
+    def ik_loop(self, passes: int) -> list[float]:
+        """Seconds of each solve of the IK problems replayed since the last call, solved `passes` times."""
+        times = self._time_solves(self.ik_problems * passes)
+        self.ik_problems = []
+        return times
+
+    def _time_solves(self, problems: list[tuple]) -> list[float]:
+        """Seconds of `controller.solve()` for each (q_cmd, q_ik, pos_target, R_target); the controller is
+        left as it was."""
+        ctrl = self.env.controller
+        saved = (ctrl.q_cmd.copy(), ctrl.configuration.q.copy(), ctrl.pos_target, ctrl.R_target)
+        times = []
+        for q_cmd, q_ik, pos_target, R_target in problems:
+            ctrl.q_cmd, ctrl.pos_target, ctrl.R_target = q_cmd.copy(), pos_target, R_target
+            ctrl.configuration.update(q_ik)
+            t0 = time.perf_counter()
+            ctrl.solve()
+            times.append(time.perf_counter() - t0)
+        ctrl.q_cmd, _, ctrl.pos_target, ctrl.R_target = saved
+        ctrl.configuration.update(saved[1])
+        return times
+
+    def render_pair(self, camera: str, bare_first: bool) -> tuple[float, float]:
+        """Seconds of the env's render of `camera` and of the bare renderer's, same model and data."""
+        env = self.env
+
+        def bare() -> float:
+            t0 = time.perf_counter()
+            self.renderer.update_scene(env.data, camera=camera)
+            self.renderer.render()
+            return time.perf_counter() - t0
+
+        t_bare = bare() if bare_first else 0.0
+        t0 = time.perf_counter()
+        env._render(camera)
+        t_env = time.perf_counter() - t0
+        return t_env, t_bare if bare_first else bare()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def _versions() -> dict:
+    import mujoco
+
+    return {
+        "mujoco": mujoco.__version__,
+        "mink": importlib.metadata.version("mink"),
+        "numpy": np.__version__,
+        "cpu_count": os.cpu_count(),
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL"),
+    }
+
+
+def run_bench(config: BenchConfig) -> dict:
+    """Measure every metric; the JSON-able result has the metrics, raw per-block timings, config, versions."""
+    import gymnasium as gym
+
+    import onevla.sim.registration  # noqa: F401 (registers the OneVLA env ids)
+    from onevla.sim.bridge_expert import BridgeExpert
+
+    env = gym.make(get_task(config.task).env_id(ROBOT), image_size=config.image_size)
+    base = env.unwrapped
+    bare = _BareStep(base)
+    expert = BridgeExpert(base)
+    seed = SEED
+
+    def reset():
+        nonlocal seed
+        obs, _ = env.reset(seed=seed)
+        expert.reset(seed)
+        seed += 1
+        return obs
+
+    def step(obs) -> tuple[dict, float, tuple[float, float, float]]:
+        action = expert.act(obs).action
+        bare.before_step()
+        t0 = time.perf_counter()
+        obs, _, terminated, truncated, _ = env.step(action)
+        t_env = time.perf_counter() - t0
+        pieces = bare.replay()
+        if terminated or truncated:
+            obs = reset()
+        return obs, t_env, pieces
+
+    # Raw per-block timings [s] (sums over the block's steps or renders) and each block's metrics.
+    blocks: dict[str, list[float]] = {}
+    ik_calls = []  # [s] every solve of the back-to-back IK loops
+    try:
+        obs = reset()
+        for _ in range(WARMUP_STEPS):
+            obs, _, _ = step(obs)
+        for _ in range(config.blocks):
+            t_env, t_ik, t_phys, t_rend = [], [], [], []
+            for _ in range(config.steps):
+                obs, dt, (ik, phys, rend) = step(obs)
+                t_env.append(dt)
+                t_ik.append(ik)
+                t_phys.append(phys)
+                t_rend.append(rend)
+            t_env_frame = t_bare_frame = 0.0
+            for rep in range(RENDER_REPS):
+                for camera in base.config.cameras:
+                    env_s, bare_s = bare.render_pair(camera, bare_first=rep % 2 == 1)
+                    t_env_frame, t_bare_frame = t_env_frame + env_s, t_bare_frame + bare_s
+            block = {
+                "env_step_s": sum(t_env),
+                "ik_s": sum(t_ik),
+                "physics_s": sum(t_phys),
+                "bare_render_s": sum(t_rend),
+                "env_frame_s": t_env_frame,
+                "bare_frame_s": t_bare_frame,
+            }
+            block["env_step_overhead"] = block["env_step_s"] / (
+                block["ik_s"] + block["physics_s"] + block["bare_render_s"]
+            )
+            block["render_overhead"] = t_env_frame / t_bare_frame
+            t_ik_loop = bare.ik_loop(IK_PASSES)
+            block["ik_ms"] = 1e3 * statistics.median(t_ik_loop)
+            block["ik_in_step_ms"] = 1e3 * statistics.median(t_ik)  # cold caches, right after a step
+            ik_calls += t_ik_loop
+            for k, v in block.items():
+                blocks.setdefault(k, []).append(v)
+    finally:
+        bare.close()
+        env.close()
+
+    metrics = {}
+    for name, goal in GOALS.items():
+        if name == "ik_ms":  # a per-call cost: the median over every back-to-back solve
+            value = 1e3 * statistics.median(ik_calls)
+        else:  # a ratio: the median over blocks
+            value = statistics.median(blocks[name])
+        value = float(value)
+        metrics[name] = {"value": value, "goal": goal, "ok": bool(value <= goal), "unit": UNITS[name]}
+    counts = {
+        "steps_per_block": config.steps,
+        "renders_per_block": RENDER_REPS * len(base.config.cameras),
+        "ik_solves_per_block": IK_PASSES * config.steps,
+    }
+    return {
+        "metrics": metrics,
+        "blocks": {**blocks, **counts},
+        "config": asdict(config),
+        "versions": _versions(),
+    }
+
+
+def format_table(result: dict) -> str:
+    """One row per metric: metric | value | goal | ok."""
+    rows = [("metric", "value", "goal", "ok")]
+    for name, m in result["metrics"].items():
+        unit = "" if m["unit"] == "ratio" else f" {m['unit']}"
+        rows.append((name, f"{m['value']:.3f}{unit}", f"<= {m['goal']:g}{unit}", "yes" if m["ok"] else "NO"))
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = [" | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(1, "-+-".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def bench_main(config: BenchConfig) -> None:
+    """Run the benchmark, print its table, and write the JSON if `config.json` names a path."""
+    result = run_bench(config)
+    v = result["versions"]
+    print(
+        f"onevla bench: {config.task}, {config.image_size}px, {config.blocks} blocks x {config.steps} steps "
+        f"(mujoco {v['mujoco']}, mink {v['mink']}, {v['cpu_count']} CPUs, MUJOCO_GL={v['MUJOCO_GL']})"
+    )
+    print(format_table(result))
+    if config.json is not None:
+        path = Path(config.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {path}")
