@@ -147,6 +147,7 @@ class BridgeEnv(gym.Env):
         self._key_light = m.light("key").id
         self._table_geom = m.geom("table").id
         self._ready_key = m.key("ready").id
+        self._ramp = np.arange(1, SUBSTEPS + 1) / SUBSTEPS  # fraction of the way to the new joint targets
 
     def _is_descendant(self, body: int, root: int) -> bool:
         while body != 0:
@@ -187,9 +188,9 @@ class BridgeEnv(gym.Env):
         # The joint targets move linearly from the previous command to the new one over the control period
         # (ManiSkill's interpolating PD controller): a jump would kick the wrist hard enough to shake a
         # grasped object out of the fingers.
-        q_step = (self.controller.q_cmd - q_from) / SUBSTEPS
-        for i in range(SUBSTEPS):
-            d.ctrl[self._arm_act] = q_from + (i + 1) * q_step
+        ramp = q_from + np.outer(self._ramp, self.controller.q_cmd - q_from)  # (SUBSTEPS, n_arm)
+        for q_substep in ramp:
+            d.ctrl[self._arm_act] = q_substep
             mujoco.mj_step(m, d)
         # mj_step resets the data itself when the positions, velocities or accelerations blow up (the reset
         # clears the counters before counting the new warning); a changed counter tells us so that a
@@ -357,15 +358,11 @@ class BridgeEnv(gym.Env):
     # --- metrics ----------------------------------------------------------------------------------------
     def _contacts_of(self, body: int) -> set[int]:
         """Bodies touching `body` now."""
-        d, m = self.data, self.model
-        others = set()
-        for i in range(d.ncon):
-            b1, b2 = m.geom_bodyid[d.contact.geom1[i]], m.geom_bodyid[d.contact.geom2[i]]
-            if b1 == body:
-                others.add(int(b2))
-            elif b2 == body:
-                others.add(int(b1))
-        return others
+        d = self.data
+        bodies = self.model.geom_bodyid[d.contact.geom[: d.ncon]]  # (ncon, 2)
+        return {int(b) for b in bodies[bodies[:, 0] == body, 1]} | {
+            int(b) for b in bodies[bodies[:, 1] == body, 0]
+        }
 
     def evaluate(self) -> dict:
         """SimplerEnv's put-on metrics for the current state (DESIGN.md 3.3)."""

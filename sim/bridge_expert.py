@@ -26,6 +26,12 @@ HOVER = 0.07  # [m] above the grasp height before descending
 ARRIVE_TOL = 0.006  # [m] measured tool centre to waypoint, to move on
 ROT_TOL = 0.05  # [rad]
 GRIPPER_WAIT = 3  # control steps for the fingers to close or open (0.6 s)
+# DART noise per phase, as a fraction of the configured std: full in free space, a little near contact
+# (errors there are the ones worth recovering from, but a centimetre each step would never settle), none
+# while the fingers close or open (the arm is meant to be still), and none once done: shaking the arm over a
+# placed object only knocks it off.
+NOISE_SCALE = {"approach": 1.0, "descend": 0.25, "grasp": 0.0, "lift": 1.0, "carry": 1.0, "place": 0.25,
+               "release": 0.0, "retreat": 0.5, "done": 0.0}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -163,10 +169,11 @@ class BridgeExpert:
         label[C.GRIPPER_INDEX] = gripper
         label = np.clip(label, C.ACTION_LOW, C.ACTION_HIGH)
         action = label.copy()
+        scale = NOISE_SCALE[phase]
         if self.config.noise_pos > 0:
-            action[C.MANI_POS_SLICE] += self.rng.normal(0, self.config.noise_pos, 3)
+            action[C.MANI_POS_SLICE] += self.rng.normal(0, scale * self.config.noise_pos, 3)
         if self.config.noise_rot > 0:
-            action[C.MANI_ROT_SLICE] += self.rng.normal(0, self.config.noise_rot, 3)
+            action[C.MANI_ROT_SLICE] += self.rng.normal(0, scale * self.config.noise_rot, 3)
         action = np.clip(action, C.ACTION_LOW, C.ACTION_HIGH).astype(np.float32)
 
         focus = self.task.source if phase in ("approach", "descend", "grasp") else self.task.target
@@ -177,8 +184,12 @@ class BridgeExpert:
     def _arrived(
         self, tcp: np.ndarray, goal: np.ndarray, R_goal: np.ndarray, tol: float = ARRIVE_TOL
     ) -> bool:
+        # Under DART noise the tool centre jitters by about the phase's noise each step: widen the tolerance
+        # by twice that, or the phase would wait for a coincidence.
+        tol += 2.0 * NOISE_SCALE[self.phase] * self.config.noise_pos
+        rot_tol = ROT_TOL + 2.0 * NOISE_SCALE[self.phase] * self.config.noise_rot
         R_tgt = self.env.controller.R_target
-        return bool(np.linalg.norm(tcp - goal) < tol and rotation_angle(R_tgt.T @ R_goal) < ROT_TOL)
+        return bool(np.linalg.norm(tcp - goal) < tol and rotation_angle(R_tgt.T @ R_goal) < rot_tol)
 
     def _rotation_step(self, R_target: np.ndarray, R_goal: np.ndarray) -> np.ndarray:
         """Extrinsic x-y-z angles of the base-frame rotation from the target toward the goal, capped."""

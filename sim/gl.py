@@ -1,30 +1,43 @@
 """Choosing MuJoCo's OpenGL backend before mujoco is first imported (DESIGN.md 4).
 
 mujoco reads `MUJOCO_GL` once, at its first import; set later it is ignored and the renderer fails. So
-`onevla.sim` calls `choose_backend()` on import: an unset variable becomes `egl` on a headless Linux machine
-(Mesa's software EGL works everywhere here), `glfw` where a display exists. A value mujoco does not know is
-a clear error. Rendering failures are turned into a `RenderError` naming the variable.
+`onevla.sim` calls `choose_backend()` on import. An unset variable becomes, on a headless Linux machine, the
+first of `egl`, `osmesa` whose system library is installed (Mesa's software EGL works on these machines),
+and `glfw` where a display exists. A value mujoco does not know, or one whose library is missing, is a clear
+`RenderError` naming the variable (mujoco itself would fail deep inside PyOpenGL). Renderer failures later
+are turned into a `RenderError` too.
 """
 
+import ctypes.util
 import os
 import sys
 
 VALID_BACKENDS = ("egl", "osmesa", "glfw")
+HEADLESS_BACKENDS = ("egl", "osmesa")
+_SYSTEM_LIBRARY = {"egl": ("EGL", "Debian's libegl1"), "osmesa": ("OSMesa", "Debian's libosmesa6")}
 _chosen_too_late = False  # mujoco was already imported when choose_backend() ran with MUJOCO_GL unset
 
 
+def has_library(backend: str) -> bool:
+    """Whether the backend's system library can be found (glfw ships inside its Python wheel)."""
+    lib = _SYSTEM_LIBRARY.get(backend)
+    return lib is None or ctypes.util.find_library(lib[0]) is not None
+
+
 def choose_backend() -> str:
-    """Set `MUJOCO_GL` if unset and return it; raise if it is set to something mujoco cannot use."""
+    """Set `MUJOCO_GL` if unset and return it; raise if it is set to something that cannot render here."""
     from onevla.errors import RenderError
 
+    global _chosen_too_late
     value = os.environ.get("MUJOCO_GL", "").strip().lower()
     if not value:
         headless = sys.platform.startswith("linux") and not (
             os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
         )
-        value = "egl" if headless else "glfw"
+        # With no library at all, egl stays the choice and the renderer's error says what to install.
+        usable = [b for b in HEADLESS_BACKENDS if has_library(b)] or ["egl"]
+        value = usable[0] if headless else "glfw"
         if "mujoco" in sys.modules:
-            global _chosen_too_late
             _chosen_too_late = True
         else:
             os.environ["MUJOCO_GL"] = value
@@ -32,6 +45,14 @@ def choose_backend() -> str:
         raise RenderError(
             f"MUJOCO_GL={value!r} is not a backend mujoco can render with; "
             f"use one of {', '.join(VALID_BACKENDS)} (egl on a headless machine)"
+        )
+    elif "mujoco" not in sys.modules and not has_library(value):
+        lib, package = _SYSTEM_LIBRARY[value]
+        others = [b for b in HEADLESS_BACKENDS if b != value and has_library(b)]
+        hint = f"; {others[0]} is available here" if others else ""
+        raise RenderError(
+            f"MUJOCO_GL={value} needs the system library lib{lib}, which is not installed "
+            f"(install {package}){hint}. Set MUJOCO_GL to one of {', '.join(VALID_BACKENDS)}."
         )
     return value
 

@@ -2,7 +2,6 @@
 DART perturbation, and its chain of thought."""
 
 import copy
-import dataclasses
 
 import numpy as np
 import pytest
@@ -46,8 +45,9 @@ def test_expert_succeeds(shared_env, task_name, split, seed):
 
 @pytest.mark.parametrize("task_name", TASK_NAMES)
 def test_dart_noise_perturbs_executed_action_and_labels_the_clean_one(shared_env, task_name):
-    """At every step the label equals what a noise-free expert in the same state would do; the executed
-    action differs from it by about noise_pos in translation only; the noisy episode still succeeds."""
+    """At every step the label does not depend on the noise drawn (a copy of the expert with another noise
+    stream gives the same label and a different action); the executed action differs from the label by
+    about noise_pos in translation only; the noisy episode still succeeds."""
     config = ExpertConfig(noise_pos=0.01)
     noise = []
     env = _env(shared_env, task_name, "train")
@@ -57,18 +57,20 @@ def test_dart_noise_perturbs_executed_action_and_labels_the_clean_one(shared_env
     expert.reset(seed)
     done = False
     while not done:
-        # The noise-free expert's answer in this very state: a copy with the same phase, variations and
-        # waits (act() rebinds rather than mutates them, so the real expert is not advanced).
-        clean = copy.copy(expert)
-        clean.config = dataclasses.replace(config, noise_pos=0.0)
-        reference = clean.act(obs)
+        # The same expert in this very state (same phase, variations and waits) drawing other noise; act()
+        # rebinds rather than mutates its state, so the real expert is not advanced.
+        other = copy.copy(expert)
+        other.rng = np.random.default_rng(12345)
+        reference = other.act(obs)
         step = expert.act(obs)
-        np.testing.assert_array_equal(step.label, reference.action)
+        np.testing.assert_array_equal(step.label, reference.label)
         assert step.phase == reference.phase
-        assert not np.array_equal(step.action, step.label)
+        if step.phase in ("approach", "lift", "carry"):  # phases with full noise
+            assert not np.array_equal(step.action, reference.action)
         np.testing.assert_array_equal(step.action[C.MANI_ROT_SLICE], step.label[C.MANI_ROT_SLICE])
         assert step.action[C.GRIPPER_INDEX] == step.label[C.GRIPPER_INDEX]
-        noise.append(step.action[C.MANI_POS_SLICE] - step.label[C.MANI_POS_SLICE])
+        if step.phase in ("approach", "lift", "carry"):
+            noise.append(step.action[C.MANI_POS_SLICE] - step.label[C.MANI_POS_SLICE])
         obs, _, terminated, truncated, info = env.step(step.action)
         done = terminated or truncated
     assert 0.006 < np.std(noise) < 0.014  # [m] about noise_pos (a little less where the bounds clip)

@@ -6,7 +6,9 @@ import os
 import subprocess
 import sys
 
-from onevla.sim.gl import VALID_BACKENDS
+import pytest
+
+from onevla.sim.gl import VALID_BACKENDS, has_library
 
 TIMEOUT = 120  # [s] a hung backend fails the test instead of the run
 
@@ -48,3 +50,12 @@ def test_unknown_mujoco_gl_is_a_render_error_naming_the_variable():
     assert result.get("error") == "RenderError", result
     assert "MUJOCO_GL" in result["message"] and "bogus" in result["message"]
     assert all(backend in result["message"] for backend in VALID_BACKENDS)
+
+
+def test_backend_whose_library_is_missing_is_a_render_error_naming_the_variable():
+    missing = [b for b in ("osmesa", "egl") if not has_library(b)]
+    if not missing:
+        pytest.skip("both EGL and OSMesa are installed here: no missing library to name")
+    result = _run_fresh(missing[0])
+    assert result.get("error") == "RenderError", result
+    assert f"MUJOCO_GL={missing[0]}" in result["message"] and "not installed" in result["message"]
