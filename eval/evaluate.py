@@ -20,7 +20,7 @@ from onevla.sim.layouts import LEVELS, N_BENCHMARK, SPLITS
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """What to evaluate and where to write it."""
+    """Closed-loop evaluation of policies on a suite: what to evaluate and where to write the report."""
 
     policy: tuple[str, ...] = ("expert",)  # policies to roll out; the first is the one under evaluation
     suite: str = "bridge"  # a suite in onevla.sim.registration.SUITES

@@ -42,7 +42,7 @@ IK_PASSES = 3  # back-to-back solves of each block's recorded IK problems, for i
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """What `onevla bench` measures and where it writes; the defaults take well under a minute here."""
+    """Side-by-side timing ratios of the simulator's hot paths; the defaults take well under a minute."""
 
     task: str = "PutCarrotOnPlate"  # a name in onevla.sim.tasks.TASKS
     image_size: int = 112  # [px] square observation images; a multiple of 28, as for the env
