@@ -114,52 +114,51 @@ class BridgeExpert:
         """The next action. `obs` is unused (the expert is privileged) but accepted like a policy's."""
         ctrl = self.env.controller
         tcp = self.env.tcp_pos()
-        if self._grasp_yaw is None:
-            self._grasp_yaw = self._grasp_point()[1]
+        grasp, yaw_now = self._grasp_point()
+        if self._grasp_yaw is None:  # the wrist turns once, to the yaw the source had at the start
+            self._grasp_yaw = yaw_now
         R_goal = euler_xyz_matrix((0.0, 0.0, self._grasp_yaw)) @ R_DOWN
-        grasp, _ = self._grasp_point()
         place = self._place_point()
         gripper = C.GRIPPER_OPEN
         step = self.config.max_step * self._speed
-        phase = self.phase
+        fine_step = self.config.fine_step * self._speed
 
-        if phase == "approach":
+        # Each phase sets its goal and may hand over to the next one within the same step.
+        if self.phase == "approach":
             goal = grasp + np.array([0, 0, HOVER])
             if self._arrived(tcp, goal, R_goal):
-                phase = "descend"
-        if phase == "descend":
-            goal, step = grasp, self.config.fine_step * self._speed
+                self._enter("descend")
+        if self.phase == "descend":
+            goal, step = grasp, fine_step
             if self._arrived(tcp, goal, R_goal, tol=0.004):
-                phase, self._wait = "grasp", 0
-        if phase == "grasp":
+                self._enter("grasp")
+        if self.phase == "grasp":
             goal, gripper = ctrl.pos_target.copy(), C.GRIPPER_CLOSED
-            self._wait += 1
-            if self._wait > GRIPPER_WAIT:
-                phase = "lift"
-        if phase == "lift":
+            if self._gripper_settled():
+                self._enter("lift")
+        if self.phase == "lift":
             goal, gripper = np.array([*ctrl.pos_target[:2], self._lift]), C.GRIPPER_CLOSED
             if tcp[2] > self._lift - 0.02:
-                phase = "carry"
-        if phase == "carry":
+                self._enter("carry")
+        if self.phase == "carry":
             goal, gripper = np.array([place[0], place[1], self._lift]), C.GRIPPER_CLOSED
             if self._arrived(tcp, goal, R_goal, tol=0.01):
-                phase = "place"
-        if phase == "place":
-            goal, gripper, step = place, C.GRIPPER_CLOSED, self.config.fine_step * self._speed
+                self._enter("place")
+        if self.phase == "place":
+            goal, gripper, step = place, C.GRIPPER_CLOSED, fine_step
             if self._arrived(tcp, goal, R_goal):
-                phase, self._wait = "release", 0
-        if phase == "release":
+                self._enter("release")
+        if self.phase == "release":
             goal, gripper = ctrl.pos_target.copy(), C.GRIPPER_OPEN
-            self._wait += 1
-            if self._wait > GRIPPER_WAIT:
-                phase = "retreat"
-        if phase == "retreat":
+            if self._gripper_settled():
+                self._enter("retreat")
+        if self.phase == "retreat":
             goal = np.array([*ctrl.pos_target[:2], place[2] + 0.06])
             if tcp[2] > place[2] + 0.05:
-                phase = "done"
-        if phase == "done":
+                self._enter("done")
+        if self.phase == "done":
             goal = ctrl.pos_target.copy()
-        self.phase = phase
+        phase = self.phase
 
         label = np.zeros(C.ACTION_DIM, dtype=np.float32)
         delta = goal - ctrl.pos_target
@@ -180,6 +179,14 @@ class BridgeExpert:
         focus_pos, _ = self.env.object_pose(focus)
         cot = chain_of_thought(phase, self.task.source, self.task.target, focus, focus_pos - tcp)
         return ExpertStep(action=action, label=label, phase=phase, cot=cot)
+
+    def _enter(self, phase: str) -> None:
+        self.phase, self._wait = phase, 0
+
+    def _gripper_settled(self) -> bool:
+        """Count a step of waiting for the fingers; True once they have had GRIPPER_WAIT steps."""
+        self._wait += 1
+        return self._wait > GRIPPER_WAIT
 
     def _arrived(
         self, tcp: np.ndarray, goal: np.ndarray, R_goal: np.ndarray, tol: float = ARRIVE_TOL
