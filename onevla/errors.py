@@ -19,3 +19,8 @@ class RenderError(OneVLAError, RuntimeError):
 
 class SceneError(OneVLAError, ValueError):
     """A scene or episode could not be built as asked (for example an impossible object layout)."""
+
+
+class DataError(OneVLAError, ValueError):
+    """A dataset on disk or a frame handed to the writer is not what the format requires (names the file or
+    feature, and what was expected)."""
