@@ -13,9 +13,9 @@ from onevla.errors import ConfigError
 from onevla.eval.policies import POLICIES, make_policy
 from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.eval.rollout import run_episode
-from onevla.sim import registration
 from onevla.sim.contracts import MANI_MAX_STEPS
 from onevla.sim.layouts import LEVELS, N_BENCHMARK, SPLITS
+from onevla.sim.suites import get_suite
 
 
 @dataclass(frozen=True)
@@ -23,7 +23,7 @@ class EvalConfig:
     """Closed-loop evaluation of policies on a suite: what to evaluate and where to write the report."""
 
     policy: tuple[str, ...] = ("expert",)  # policies to roll out; the first is the one under evaluation
-    suite: str = "bridge"  # a suite in onevla.sim.registration.SUITES
+    suite: str = "bridge"  # a suite in onevla.sim.suites.SUITES
     split: str = "benchmark"  # benchmark: the 24 fixed configurations per task; train: drawn layouts
     episodes: int = N_BENCHMARK  # episodes per task; on the benchmark split episode i is configuration i % 24
     tasks: tuple[str, ...] = ()  # restrict to these tasks (env ids or task names); empty: the whole suite
@@ -39,8 +39,7 @@ class EvalConfig:
         for name in self.policy:
             if name not in POLICIES:
                 raise ConfigError(f"unknown policy {name!r}; valid policies: {', '.join(POLICIES)}")
-        if self.suite not in registration.SUITES:
-            raise ConfigError(f"unknown suite {self.suite!r}; valid suites: {', '.join(registration.SUITES)}")
+        get_suite(self.suite)
         if self.split not in SPLITS:
             raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {self.split!r}")
         if self.randomization not in LEVELS:
@@ -52,16 +51,7 @@ class EvalConfig:
         self.env_ids()  # validates `tasks`
 
     def env_ids(self) -> list[str]:
-        suite = registration.SUITES[self.suite]
-        if not self.tasks:
-            return list(suite)
-        chosen = []
-        for t in self.tasks:
-            match = [e for e in suite if t in (e, e.split("/")[-1].split("-", 1)[-1].rsplit("-v", 1)[0])]
-            if not match:
-                raise ConfigError(f"task {t!r} is not in suite {self.suite!r}; valid: {', '.join(suite)}")
-            chosen += match
-        return chosen
+        return list(get_suite(self.suite).select(self.tasks))
 
 
 def code_revision() -> str:

@@ -16,6 +16,8 @@ import math
 import os
 from pathlib import Path
 
+from onevla.sim.suites import task_name
+
 RATE_KEYS = {  # result key -> summary key
     "success": "success_rate",
     "released_success": "released_success_rate",
@@ -101,16 +103,11 @@ def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta
     return {"tasks": by_policy[policies[0]]["tasks"], "policies": by_policy, **meta}
 
 
-def short_task_name(env_id: str) -> str:
-    """'OneVLA/WidowX-PutCarrotOnPlate-v0' -> 'PutCarrotOnPlate'."""
-    return env_id.split("/")[-1].split("-", 1)[-1].rsplit("-v", 1)[0]
-
-
 def markdown_tables(summary: dict) -> str:
     """Success rates as in the paper's Table 1, then grasp and released-success rates."""
     policies = summary["policies"]
     env_ids = list(next(iter(policies.values()))["tasks"])
-    header = "| Policy | " + " | ".join(short_task_name(e) for e in env_ids) + " | Average |"
+    header = "| Policy | " + " | ".join(task_name(e) for e in env_ids) + " | Average |"
     rule = "|---|" + "---|" * (len(env_ids) + 1)
     blocks = []
     tables = (

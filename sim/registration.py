@@ -31,7 +31,4 @@ def register_envs() -> None:
             )
 
 
-# Suites: a name -> the env ids it evaluates. Navigation registers its suites here later.
-SUITES: dict[str, tuple[str, ...]] = {"bridge": tuple(bridge_env_ids())}
-
 register_envs()

@@ -6,9 +6,9 @@ import pytest
 
 from onevla.sim import contracts as C
 from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
-from onevla.sim.registration import SUITES
+from onevla.sim.suites import SUITES
 
-BRIDGE_ENV_IDS = SUITES["bridge"]
+BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
 SPLITS = ("benchmark", "train")
 FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import onevla.sim.controller
-from onevla.sim.registration import SUITES
+from onevla.sim.suites import SUITES
 
-BRIDGE_ENV_IDS = SUITES["bridge"]
+BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 READY = {"split": "train", "randomization": "none"}
 

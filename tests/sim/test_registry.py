@@ -6,10 +6,10 @@ from gymnasium.utils.env_checker import check_env
 
 from onevla.errors import ConfigError
 from onevla.sim.bridge_env import BridgeEnv
-from onevla.sim.registration import SUITES
+from onevla.sim.suites import SUITES
 from onevla.sim.tasks import TASKS
 
-BRIDGE_ENV_IDS = SUITES["bridge"]
+BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 
 
