@@ -99,7 +99,7 @@ class BridgeEnv(gym.Env):
         self.task = get_task(self.config.task)
         self.render_mode = self.config.render_mode
         spec, self.arm = build_scene(self.task)
-        self.spec = spec
+        self.mj_spec = spec  # (gymnasium's Env.spec is the registration's EnvSpec)
         self.model = add_keyframes(spec, self.arm)
         self.data = mujoco.MjData(self.model)
         self.controller = EEDeltaController(self.arm, robot_only_spec().compile(), 1.0 / CONTROL_HZ)
@@ -174,13 +174,12 @@ class BridgeEnv(gym.Env):
     def step(self, action):
         action = self._validate(action)
         m, d = self.model, self.data
-        tcp_pos = self._tcp_pos_base()
         q_from = self.controller.q_cmd
         ik = self.controller.apply(
             action[C.MANI_POS_SLICE].astype(float),
             action[C.MANI_ROT_SLICE].astype(float),
             float(action[C.GRIPPER_INDEX]),
-            tcp_pos,
+            *self.tcp_pose(),
         )
         self._track.ik_failures += not ik.ok
         self._write_ctrl()
@@ -309,9 +308,10 @@ class BridgeEnv(gym.Env):
     def _T_base(self) -> tuple[np.ndarray, np.ndarray]:
         return self.data.xpos[self._base], self.data.xmat[self._base].reshape(3, 3)
 
-    def _tcp_pos_base(self) -> np.ndarray:
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured tool-centre position  [m] and rotation, base frame."""
         p, R = self._T_base()
-        return R.T @ (self.data.site_xpos[self._tcp] - p)
+        return R.T @ (self.data.site_xpos[self._tcp] - p), R.T @ self.data.site_xmat[self._tcp].reshape(3, 3)
 
     def object_pose(self, name: str) -> tuple[np.ndarray, float]:
         """Privileged truth for experts and language: an object's position  [m] and yaw  [rad], base frame."""
@@ -321,7 +321,7 @@ class BridgeEnv(gym.Env):
 
     def tcp_pos(self) -> np.ndarray:
         """Measured tool-centre position  [m], base frame."""
-        return self._tcp_pos_base()
+        return self.tcp_pose()[0]
 
     def _body_pos_base(self, name: str) -> np.ndarray:
         p, R = self._T_base()
@@ -333,7 +333,7 @@ class BridgeEnv(gym.Env):
         s[C.STATE_EE_TARGET_POS] = self.controller.pos_target
         s[C.STATE_EE_TARGET_ROT6D] = C.rot6d_from_matrix(self.controller.R_target)
         s[C.STATE_GRIPPER_CMD] = self.controller.gripper_cmd
-        s[C.STATE_EE_POS] = self._tcp_pos_base()
+        s[C.STATE_EE_POS] = self.tcp_pos()
         s[C.STATE_GRIPPER_OPENING] = self.arm.opening(self.data.qpos[self._finger_qadr[0]])
         return s
 

@@ -5,7 +5,9 @@ base-frame axes and its rotation applied in base-frame axes about the end-effect
 previous *target* pose (`p_tgt += d`, `R_tgt = R(droll, dpitch, dyaw) @ R_tgt`, R extrinsic x-y-z). The
 target is clamped to stay within `CLAMP_RADIUS` of the measured tool centre, so it cannot run away while
 the arm is blocked. Each control step solves IK on a robot-only model (its world frame is the robot base
-frame) starting from the previous joint command, and writes joint position targets.
+frame) starting from the previous joint command, and writes joint position targets. A solve that reaches
+the target within tolerance, or at least brings the tool closer ("ik_partial"), is taken; one that does not
+(an unreachable target) or has no solution (an infeasible QP) holds the previous command and flags the step.
 """
 
 from dataclasses import dataclass
@@ -18,6 +20,7 @@ from onevla.sim.robots.base import ArmInfo
 from onevla.sim.rotations import euler_xyz_matrix, rotation_angle
 
 CLAMP_RADIUS = 0.04  # [m] how far the target may lead the measured tool centre
+CLAMP_ANGLE = 0.5  # [rad] how far the target orientation may lead the measured one
 IK_ITERATIONS = 1  # differential IK solves per control step (the residual carries over to the next step)
 IK_POS_TOL = 0.01  # [m] residual above which a target counts as unreachable and the command is held
 IK_ROT_TOL = 0.1  # [rad]
@@ -29,9 +32,11 @@ SOLVER = "daqp"  # 7x faster than osqp here (DESIGN.md 4)
 class IKResult:
     """What one control step's IK did."""
 
-    ok: bool  # False: the previous joint command was held
-    reason: str | None  # "ik_infeasible" (QP had no solution), "ik_unreachable" (residual too large)
-    pos_residual: float  # [m] tool centre to target after the solve
+    ok: bool  # True: the new command reaches the target within IK_POS_TOL and IK_ROT_TOL
+    # None, "ik_partial" (moved toward the target without reaching it), "ik_unreachable" (the solve brought
+    # the tool no closer: the previous command was held) or "ik_infeasible" (no QP solution: held)
+    reason: str | None
+    pos_residual: float  # [m] tool centre to target at the command written
     rot_residual: float  # [rad]
 
 
@@ -43,6 +48,9 @@ class EEDeltaController:
         self.control_dt = control_dt  # [s]
         self.ik_model = ik_model
         self.configuration = mink.Configuration(ik_model)
+        # Every IK configuration starts from this fixed vector with the arm joints overwritten, so nothing of
+        # an earlier episode (the fingers, which no task drives) leaks into the next one.
+        self._q_base = np.clip(ik_model.qpos0, ik_model.jnt_range[:, 0], ik_model.jnt_range[:, 1])
         self._arm_qadr = np.array([ik_model.joint(j).qposadr[0] for j in arm.arm_joints])
         self._tcp_id = ik_model.site(arm.tcp_site).id
         self.frame_task = mink.FrameTask(arm.tcp_site, "site", position_cost=1.0, orientation_cost=0.5)
@@ -72,15 +80,26 @@ class EEDeltaController:
         return data.site_xpos[self._tcp_id].copy(), data.site_xmat[self._tcp_id].reshape(3, 3).copy()
 
     def apply(
-        self, delta_pos: np.ndarray, delta_rpy: np.ndarray, gripper_cmd: float, tcp_pos_measured: np.ndarray
+        self,
+        delta_pos: np.ndarray,
+        delta_rpy: np.ndarray,
+        gripper_cmd: float,
+        tcp_pos_measured: np.ndarray,
+        R_measured: np.ndarray | None = None,
     ) -> IKResult:
-        """Accumulate one action onto the target, clamp it, and solve IK for new joint targets."""
+        """Accumulate one action onto the target, clamp it near the measured tool pose (position, and
+        orientation when `R_measured` is given), and solve IK for new joint targets."""
         self.pos_target = self.pos_target + delta_pos
         self.R_target = euler_xyz_matrix(delta_rpy) @ self.R_target
         lead = self.pos_target - tcp_pos_measured
         dist = np.linalg.norm(lead)
         if dist > CLAMP_RADIUS:
             self.pos_target = tcp_pos_measured + lead * (CLAMP_RADIUS / dist)
+        if R_measured is not None:
+            rot_lead = mink.SO3.from_matrix(R_measured.T @ self.R_target).log()  # measured frame
+            angle = np.linalg.norm(rot_lead)
+            if angle > CLAMP_ANGLE:
+                self.R_target = R_measured @ mink.SO3.exp(rot_lead * (CLAMP_ANGLE / angle)).as_matrix()
         self.gripper_cmd = float(np.clip(gripper_cmd, -1.0, 1.0))
         return self.solve()
 
@@ -90,6 +109,7 @@ class EEDeltaController:
             mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(self.R_target), self.pos_target)
         )
         self.configuration.update(self._ik_q(self.q_cmd))
+        before = self._residual_now()
         tasks = [self.frame_task, self.posture_task]
         try:
             for _ in range(IK_ITERATIONS):
@@ -102,17 +122,18 @@ class EEDeltaController:
         except (mink.MinkError, AssertionError, ValueError):
             # mink raises NoSolutionFound for an infeasible QP; an assertion or value error from the solver
             # stack must not escape either: the arm keeps its previous command.
-            return IKResult(False, "ik_infeasible", *self._residual(self.q_cmd))
+            return IKResult(False, "ik_infeasible", *before)
         q_new = self.configuration.q[self._arm_qadr].copy()
-        pos_res, rot_res = self._residual_now()  # integrate_inplace left the kinematics at q_new
-        if pos_res > IK_POS_TOL or rot_res > IK_ROT_TOL or not np.all(np.isfinite(q_new)):
-            return IKResult(False, "ik_unreachable", pos_res, rot_res)
-        self.q_cmd = q_new
-        return IKResult(True, None, pos_res, rot_res)
-
-    def _residual(self, arm_q: np.ndarray) -> tuple[float, float]:
-        self.configuration.update(self._ik_q(arm_q))
-        return self._residual_now()
+        after = self._residual_now()  # integrate_inplace left the kinematics at q_new
+        if not np.all(np.isfinite(q_new)):
+            return IKResult(False, "ik_infeasible", *before)
+        if _error(*after) <= 1.0:
+            self.q_cmd = q_new
+            return IKResult(True, None, *after)
+        if _error(*after) < _error(*before) - 1e-3:  # progress: take it, the next step continues
+            self.q_cmd = q_new
+            return IKResult(False, "ik_partial", *after)
+        return IKResult(False, "ik_unreachable", *before)
 
     def _residual_now(self) -> tuple[float, float]:
         """Tool centre to target  [m], [rad] at the configuration's current kinematics."""
@@ -121,6 +142,11 @@ class EEDeltaController:
         return float(np.linalg.norm(pos - self.pos_target)), rotation_angle(R.T @ self.R_target)
 
     def _ik_q(self, arm_q: np.ndarray) -> np.ndarray:
-        q = self.configuration.q.copy()
+        q = self._q_base.copy()
         q[self._arm_qadr] = arm_q
         return q
+
+
+def _error(pos_residual: float, rot_residual: float) -> float:
+    """Distance to the target in units of the tolerances: <= 1 means reached."""
+    return max(pos_residual / IK_POS_TOL, rot_residual / IK_ROT_TOL)

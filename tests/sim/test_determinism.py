@@ -119,3 +119,25 @@ def test_expert_actions_replayed_open_loop_give_identical_state_trajectory(make_
     for t, action in enumerate(actions, start=1):
         replay.step(action)
         np.testing.assert_array_equal(physics_state(replay), states[t], err_msg=f"step {t}")
+
+
+def _expert_trajectory(env, seed: int, steps: int) -> list[np.ndarray]:
+    env.reset(seed=seed)
+    expert = BridgeExpert(env.unwrapped, ExpertConfig())
+    expert.reset(seed)
+    obs, states = None, []
+    for _ in range(steps):
+        obs, *_ = env.step(expert.act(obs).action)
+        states.append(physics_state(env))
+    return states
+
+
+@pytest.mark.parametrize("env_id", BRIDGE_ENV_IDS)
+def test_episode_on_a_reused_env_equals_the_same_episode_on_a_fresh_env(make_env, env_id):
+    """Expert actions move the arm for real, so any controller or IK state surviving a reset would show."""
+    reused = make_env(env_id, split="benchmark")
+    _expert_trajectory(reused, seed=3, steps=25)  # an earlier episode on the same env
+    again = _expert_trajectory(reused, seed=5, steps=25)
+    fresh = _expert_trajectory(make_env(env_id, split="benchmark"), seed=5, steps=25)
+    for k, (a, b) in enumerate(zip(again, fresh, strict=True)):
+        np.testing.assert_array_equal(a, b, err_msg=f"step {k}")

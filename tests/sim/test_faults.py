@@ -61,26 +61,44 @@ def test_diverged_physics_ends_the_episode_as_failed_not_as_a_reset(shared_env, 
 
 
 def test_unreachable_target_holds_command_and_never_makes_nan(shared_env, mani_action):
-    """40 steps of +5 cm along x run far past the arm's reach with the gripper pointing down."""
+    """40 steps of +5 cm along x run far past the arm's reach with the gripper pointing down: steps that
+    cannot bring the tool closer are flagged "ik_unreachable" and hold the command; steps that get only part
+    of the way are flagged "ik_partial" and move."""
     env = shared_env(ENV_ID, **READY)
     u = env.unwrapped
     env.reset(seed=0)
     arm_ctrl = [u.model.actuator(a).id for a in u.arm.arm_actuators]
-    flagged = 0
+    flags = []
     for _ in range(40):
         q_before = u.controller.q_cmd.copy()
         *_, info = env.step(mani_action(dx=0.05))
         assert np.all(np.isfinite(u.controller.q_cmd))
         assert np.all(np.isfinite(u.data.ctrl)) and np.all(np.isfinite(u.data.qpos))
-        if not info["ik_ok"]:
-            flagged += 1
-            assert info["ik_flag"] == "ik_unreachable"
+        flags.append(info["ik_flag"])
+        assert info["ik_ok"] == (info["ik_flag"] is None)
+        if info["ik_flag"] == "ik_unreachable":
             np.testing.assert_array_equal(u.controller.q_cmd, q_before)
             np.testing.assert_array_equal(u.data.ctrl[arm_ctrl], q_before)
         else:
-            assert info["ik_flag"] is None
-    assert flagged > 0
-    assert info["ik_failures"] == flagged
+            assert info["ik_flag"] in (None, "ik_partial")
+    assert "ik_unreachable" in flags
+    assert info["ik_failures"] == sum(f is not None for f in flags)
+
+
+def test_rotation_target_cannot_run_away_from_the_measured_orientation(shared_env, mani_action):
+    """Rolling far past the wrist's reach keeps the target within CLAMP_ANGLE of the measured tool."""
+    from onevla.sim.controller import CLAMP_ANGLE
+    from onevla.sim.rotations import rotation_angle
+
+    env = shared_env(ENV_ID, **READY)
+    u = env.unwrapped
+    env.reset(seed=0)
+    for _ in range(20):
+        env.step(mani_action(droll=0.5))
+        _, R_measured = u.tcp_pose()
+        assert rotation_angle(R_measured.T @ u.controller.R_target) <= CLAMP_ANGLE + 0.5 + 1e-6
+    flags = [env.step(mani_action(droll=-0.3))[-1]["ik_flag"] for _ in range(3)]
+    assert flags[-1] is None  # rolling back is reachable within a step or two: the arm never froze
 
 
 def _raise_no_solution(*args, **kwargs):
