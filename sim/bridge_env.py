@@ -80,7 +80,9 @@ class _EpisodeTrack:
 
     source_start: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m] after settling
     target_start: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    source_half: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [m] world-axis half extents
+    # [m] reference-box half extents. SimplerEnv rotates the box by the object's pose and takes the norm of
+    # its xy half vector, which does not depend on the yaw, so the object-frame values serve.
+    source_half: np.ndarray = field(default_factory=lambda: np.zeros(3))
     target_half: np.ndarray = field(default_factory=lambda: np.zeros(3))
     grasped_ever: bool = False
     consecutive_grasp: int = 0
@@ -257,8 +259,8 @@ class BridgeEnv(gym.Env):
         self._track = _EpisodeTrack(
             source_start=self._body_pos_base(self.task.source),
             target_start=self._body_pos_base(self.task.target),
-            source_half=self._world_half(self.task.source, layout.source.yaw),
-            target_half=self._world_half(self.task.target, layout.target.yaw),
+            source_half=np.array(OBJECTS[self.task.source].half_extents),
+            target_half=np.array(OBJECTS[self.task.target].half_extents),
         )
 
     def _set_free_pose(self, name: str, pos_world: np.ndarray, yaw: float) -> None:
@@ -279,12 +281,6 @@ class BridgeEnv(gym.Env):
         p, R = self._T_base()
         self._set_free_pose(name, p + R @ pos_base, yaw)
         mujoco.mj_forward(self.model, self.data)
-
-    def _world_half(self, name: str, yaw: float) -> np.ndarray:
-        """Half extents along the base axes of the object's box at its starting yaw (SimplerEnv's AABB)."""
-        hx, hy, hz = OBJECTS[name].half_extents
-        c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
-        return np.array([c * hx + s * hy, s * hx + c * hy, hz])
 
     # --- per step ---------------------------------------------------------------------------------------
     def _validate(self, action) -> np.ndarray:

@@ -65,9 +65,7 @@ class EpisodeLayout:
 
 def _rect(name: str, pose: Pose2D, margin: float = 0.0) -> np.ndarray:
     """Corners (4, 2) of an object's footprint  [m], grown by `margin`."""
-    hx, hy = OBJECTS[name].half_extents[:2]
-    if name == "basket":  # the reference box is the floor; the walls stand outside it
-        hx, hy = hx + 0.008, hy + 0.008
+    hx, hy = OBJECTS[name].footprint_half
     hx, hy = hx + margin, hy + margin
     c, s = np.cos(pose.yaw), np.sin(pose.yaw)
     local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])

@@ -54,6 +54,16 @@ class ObjectType:
     graspable: bool = True
 
     @property
+    def footprint_half(self) -> tuple[float, float]:
+        """Half sizes  [m] of the collision geometry's footprint on the table, object frame."""
+        hx = hy = 0.0
+        for p in self.parts:
+            if p.collide:
+                sx, sy = (p.size[0], p.size[1]) if p.type == BOX else (p.size[0], p.size[0])
+                hx, hy = max(hx, abs(p.pos[0]) + sx), max(hy, abs(p.pos[1]) + sy)
+        return hx, hy
+
+    @property
     def rest_height(self) -> float:
         """Height  [m] of the body origin above the table when the object rests on it."""
         return -min(p.pos[2] - _half_z(p) for p in self.parts if p.collide)
@@ -83,14 +93,19 @@ MESHES = {"carrot_cone": _carrot_cone}  # name -> builder of a watertight visual
 _ORANGE = (0.93, 0.45, 0.1, 1.0)
 _BASKET_INNER = (0.07, 0.06)  # [m] inner half sizes of the basket floor
 _BASKET_WALL = 0.05  # [m] wall height above the floor
+_BASKET_FOOT = 0.02  # [m] height of the floor plate's underside above the table
 _BASKET_FLOOR = 0.004  # [m] floor half thickness
 
 
 def _basket_parts() -> tuple[Part, ...]:
-    hx, hy, t, h = *_BASKET_INNER, 0.004, _BASKET_WALL / 2
-    z = h  # the walls stand on the table beside the floor plate, whose centre is the body origin
+    """Four walls standing on the table around a floor plate raised _BASKET_FOOT above it. The plate's centre
+    is the body origin; raised, it puts anything inside above the reference and anything on the table beside
+    the basket below it, so the `0 < dz` term of the success rule tells them apart."""
+    hx, hy, t = *_BASKET_INNER, 0.004
+    bottom = -(_BASKET_FOOT + _BASKET_FLOOR)  # the table, relative to the body origin
+    h, z = (_BASKET_WALL - bottom) / 2, (_BASKET_WALL + bottom) / 2
     return (
-        Part(BOX, (hx + 2 * t, hy + 2 * t, _BASKET_FLOOR)),
+        Part(BOX, (hx, hy, _BASKET_FLOOR)),
         Part(BOX, (t, hy + 2 * t, h), (hx + t, 0, z)),
         Part(BOX, (t, hy + 2 * t, h), (-hx - t, 0, z)),
         Part(BOX, (hx, t, h), (0, hy + t, z)),

@@ -144,3 +144,33 @@ def test_held_source_is_grasped_and_never_a_released_success(env):
             assert not info["released_success"]
     assert {"lift", "carry"} <= held_phases
     assert info["released_success"] and not info["is_src_obj_grasped"]  # let go on the target at the end
+
+
+@pytest.mark.parametrize("env", ["PutCarrotOnPlate", "PutSpoonOnTowel"], indirect=True)
+@pytest.mark.parametrize("target_yaw", [0.0, np.pi / 4])
+def test_xy_rule_is_the_norm_of_the_half_extents_whatever_the_target_yaw(env, target_yaw):
+    """The source's centre 2 mm inside the xy radius passes and 2 mm outside fails, at any target yaw
+    (SimplerEnv takes the norm of the rotated half vector)."""
+    u = env.unwrapped
+    task = u.task
+    tgt, _ = u.object_pose(task.target)
+    u.set_object_pose(task.target, tgt, target_yaw)
+    radius = np.linalg.norm(OBJECTS[task.target].half_extents[:2]) + SUCCESS_XY_MARGIN
+    direction = np.array([np.cos(0.3), np.sin(0.3)])
+    z = tgt[2] + OBJECTS[task.target].half_extents[2] + OBJECTS[task.source].half_extents[2]
+    for offset, expected in ((radius - 0.002, True), (radius + 0.002, False)):
+        xy = tgt[:2] + offset * direction
+        u.set_object_pose(task.source, np.array([xy[0], xy[1], z]), 0.0)
+        assert u.evaluate()["src_on_target"] is expected, (offset, radius)
+
+
+@pytest.mark.parametrize("env", ["PutEggplantInBasket"], indirect=True)
+def test_eggplant_on_the_table_beside_the_basket_is_not_in_it(env):
+    """Within the xy radius but outside the walls, on the table: the raised floor puts it below the
+    basket's reference, so `0 < dz` fails."""
+    u = env.unwrapped
+    basket, _ = u.object_pose("basket")
+    rest = OBJECTS["eggplant"].rest_height
+    u.set_object_pose("eggplant", np.array([basket[0], basket[1] + 0.09, rest + 0.001]), 0.0)
+    _settle(u)
+    assert not u.evaluate()["src_on_target"]
