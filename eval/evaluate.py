@@ -13,8 +13,8 @@ from onevla.errors import ConfigError
 from onevla.eval.policies import POLICIES, make_policy
 from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.eval.rollout import run_episode
-from onevla.sim.contracts import MANI_MAX_STEPS
-from onevla.sim.layouts import LEVELS, N_BENCHMARK, SPLITS
+from onevla.sim import contracts as C
+from onevla.sim.layouts import N_BENCHMARK
 from onevla.sim.suites import get_suite
 
 
@@ -28,7 +28,7 @@ class EvalConfig:
     episodes: int = N_BENCHMARK  # episodes per task; on the benchmark split episode i is configuration i % 24
     tasks: tuple[str, ...] = ()  # restrict to these tasks (env ids or task names); empty: the whole suite
     randomization: str = "full"  # randomisation level on the train split (none | low | full)
-    max_steps: int = MANI_MAX_STEPS  # episode cap (120, the OneVLA release; SimplerEnv uses 60)
+    max_steps: int = C.MANI_MAX_STEPS  # episode cap (120, the OneVLA release; SimplerEnv uses 60)
     image_size: int = 112  # [px] rendered observation size
     seed: int = 0  # episode i of every task uses seed + i
     out: str = "runs/eval"  # output directory (episodes.jsonl, summary.json, table.md, config.json)
@@ -40,15 +40,19 @@ class EvalConfig:
             if name not in POLICIES:
                 raise ConfigError(f"unknown policy {name!r}; valid policies: {', '.join(POLICIES)}")
         get_suite(self.suite)
-        if self.split not in SPLITS:
-            raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {self.split!r}")
-        if self.randomization not in LEVELS:
-            raise ConfigError(f"randomization must be one of {', '.join(LEVELS)}; got {self.randomization!r}")
         if self.episodes <= 0:
             raise ConfigError(f"episodes must be positive; got {self.episodes}")
-        if self.max_steps <= 0:
-            raise ConfigError(f"max_steps must be positive; got {self.max_steps}")
         self.env_ids()  # validates `tasks`
+        self.env_kwargs()  # validates the env fields
+
+    def env_kwargs(self) -> dict:
+        """Keyword arguments of every env of the run, validated by the env's own config."""
+        from onevla.sim.bridge_env import BridgeEnvConfig
+
+        kwargs = {"split": self.split, "randomization": self.randomization, "image_size": self.image_size,
+                  "max_steps": self.max_steps}  # fmt: skip
+        BridgeEnvConfig(**kwargs)
+        return kwargs
 
     def env_ids(self) -> list[str]:
         return list(get_suite(self.suite).select(self.tasks))
@@ -71,9 +75,27 @@ def code_revision() -> str:
     return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+# Fields that decide what an episode is: a rerun into the same directory must keep them, or its finished
+# episodes (keyed by policy, env id and seed) would be counted under settings they were not run with.
+EPISODE_FIELDS = ("suite", "split", "randomization", "max_steps", "image_size")
+
+
+def _check_same_settings(path: Path, config: EvalConfig) -> None:
+    if not path.exists():
+        return
+    previous = json.loads(path.read_text())
+    for name in EPISODE_FIELDS:
+        if previous.get(name) != getattr(config, name):
+            raise ConfigError(
+                f"{path.parent} holds episodes run with {name}={previous.get(name)!r}, not "
+                f"{getattr(config, name)!r}; use another --out, or the same {name} to resume"
+            )
+
+
 def evaluate(config: EvalConfig) -> dict:
     """Run each (policy, task, seed) episode not yet in `out/episodes.jsonl`; write and return the summary."""
     out = Path(config.out)
+    _check_same_settings(out / "config.json", config)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
     log = EpisodeLog(out / "episodes.jsonl")
@@ -82,8 +104,7 @@ def evaluate(config: EvalConfig) -> dict:
     seeds = [config.seed + i for i in range(config.episodes)]
     started = time.perf_counter()
     for env_id in env_ids:
-        env = gym.make(env_id, split=config.split, randomization=config.randomization,
-                       image_size=config.image_size, max_steps=config.max_steps)  # fmt: skip
+        env = gym.make(env_id, **config.env_kwargs())
         try:
             for name in config.policy:
                 policy = make_policy(name)
@@ -96,7 +117,7 @@ def evaluate(config: EvalConfig) -> dict:
                     for r in log.results
                     if r["policy"] == name and r["env_id"] == env_id and r["seed"] in seeds
                 ]
-                rate = sum(r["success"] for r in rs) / max(len(rs), 1)
+                rate = sum(r[C.INFO_SUCCESS] for r in rs) / max(len(rs), 1)
                 print(
                     f"{env_id:42s} {name:8s} {len(rs):3d} episodes  success {100 * rate:5.1f} %", flush=True
                 )

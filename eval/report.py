@@ -16,13 +16,14 @@ import math
 import os
 from pathlib import Path
 
+from onevla.sim import contracts as C
 from onevla.sim.suites import task_name
 
 RATE_KEYS = {  # result key -> summary key
-    "success": "success_rate",
-    "released_success": "released_success_rate",
-    "grasped_ever": "grasp_rate",
-    "moved_correct_obj": "moved_correct_obj_rate",
+    C.INFO_SUCCESS: "success_rate",
+    C.INFO_RELEASED_SUCCESS: "released_success_rate",
+    C.INFO_GRASPED_EVER: "grasp_rate",
+    C.INFO_MOVED_CORRECT: "moved_correct_obj_rate",
 }
 
 
@@ -79,12 +80,12 @@ def summarize_task(results: list[dict]) -> dict:
     for key, name in RATE_KEYS.items():
         k = sum(bool(r[key]) for r in results)
         out[name] = k / n if n else 0.0
-    out["success_ci95"] = list(wilson_interval(sum(bool(r["success"]) for r in results), n))
+    out["success_ci95"] = list(wilson_interval(sum(bool(r[C.INFO_SUCCESS]) for r in results), n))
     out["mean_steps"] = sum(r["steps"] for r in results) / n if n else 0.0
     reasons: dict[str, int] = {}
     for r in results:
-        if r["failure_reason"]:
-            reasons[r["failure_reason"]] = reasons.get(r["failure_reason"], 0) + 1
+        if r[C.INFO_FAILURE_REASON]:
+            reasons[r[C.INFO_FAILURE_REASON]] = reasons.get(r[C.INFO_FAILURE_REASON], 0) + 1
     out["failure_reasons"] = dict(sorted(reasons.items()))
     out["seeds"] = sorted(int(r["seed"]) for r in results)
     return out

@@ -5,7 +5,13 @@ import numpy as np
 from onevla.sim import contracts as C
 
 # Final-step info keys copied into every episode result (SimplerEnv's metrics plus ours).
-RESULT_METRICS = ("success", "released_success", "grasped_ever", "moved_correct_obj", "moved_wrong_obj")
+RESULT_METRICS = (
+    C.INFO_SUCCESS,
+    C.INFO_RELEASED_SUCCESS,
+    C.INFO_GRASPED_EVER,
+    C.INFO_MOVED_CORRECT,
+    C.INFO_MOVED_WRONG,
+)
 
 
 def run_episode(env, policy, seed: int, options: dict | None = None) -> dict:
@@ -21,20 +27,20 @@ def run_episode(env, policy, seed: int, options: dict | None = None) -> dict:
     while not (terminated or truncated):
         action = np.asarray(policy.act(obs))
         if not np.all(np.isfinite(action)):
-            failure = "nan_action"
+            failure = C.FAIL_NAN_ACTION
             break
         obs, _, terminated, truncated, info = env.step(action)
         steps += 1
-    failure = failure or info.get(C.INFO_FAILURE_REASON)
-    result = {key: bool(info.get(key, False)) for key in RESULT_METRICS}
+    failure = failure or info[C.INFO_FAILURE_REASON]
+    result = {key: bool(info[key]) for key in RESULT_METRICS}
     if failure is not None:
-        result["success"] = result["released_success"] = False
+        result[C.INFO_SUCCESS] = result[C.INFO_RELEASED_SUCCESS] = False
     return {
         "seed": int(seed),
-        "config_index": info.get("config_index"),
-        "instruction": info.get("instruction", ""),
+        C.INFO_CONFIG_INDEX: info[C.INFO_CONFIG_INDEX],
+        C.INFO_INSTRUCTION: info[C.INFO_INSTRUCTION],
         **result,
         "steps": steps,
-        "ik_failures": int(info.get("ik_failures", 0)),
-        "failure_reason": failure or (None if result["success"] else "not_on_target"),
+        C.INFO_IK_FAILURES: int(info[C.INFO_IK_FAILURES]),
+        C.INFO_FAILURE_REASON: failure or (None if result[C.INFO_SUCCESS] else C.FAIL_NOT_ON_TARGET),
     }

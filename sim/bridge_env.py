@@ -41,8 +41,6 @@ _DIVERGENCE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQVEL,
     mujoco.mjtWarning.mjWARN_BADQACC,
 )
-INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))  # printable ASCII, with the space
-MAX_INSTRUCTION_LEN = 512
 
 
 @dataclass(frozen=True)
@@ -65,9 +63,8 @@ class BridgeEnvConfig:
                 f"image_size must be a positive multiple of 28 (Qwen2.5-VL's merged patch); "
                 f"got {self.image_size}"
             )
-        valid_cams = (C.CAM_THIRD_PERSON, C.CAM_WRIST)
-        if not self.cameras or any(c not in valid_cams for c in self.cameras):
-            raise ConfigError(f"cameras must be a non-empty subset of {valid_cams}; got {self.cameras}")
+        if not self.cameras or any(c not in C.CAMERAS for c in self.cameras):
+            raise ConfigError(f"cameras must be a non-empty subset of {C.CAMERAS}; got {self.cameras}")
         if self.max_steps <= 0:
             raise ConfigError(f"max_steps must be positive; got {self.max_steps}")
         if self.render_mode not in (None, "rgb_array"):
@@ -123,9 +120,11 @@ class BridgeEnv(gym.Env):
                 C.OBS_IMAGES: gym.spaces.Dict(
                     {cam: gym.spaces.Box(0, 255, (size, size, 3), np.uint8) for cam in self.config.cameras}
                 ),
-                C.OBS_INSTRUCTION: gym.spaces.Text(MAX_INSTRUCTION_LEN, charset=INSTRUCTION_CHARSET),
+                C.OBS_INSTRUCTION: gym.spaces.Text(C.MAX_INSTRUCTION_LEN, charset=C.INSTRUCTION_CHARSET),
                 C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
-                C.OBS_TASK: gym.spaces.Text(4, min_length=4, charset="amnvi"),
+                C.OBS_TASK: gym.spaces.Text(
+                    4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))
+                ),
             }
         )
 
@@ -377,8 +376,8 @@ class BridgeEnv(gym.Env):
             "src_on_target": on_target,
             "is_src_obj_grasped": bool(grasped),
             "touching_robot": bool(touching & self._robot_bodies),
-            "moved_correct_obj": src_moved > MOVED_THRESHOLD and tgt_moved < src_moved,
-            "moved_wrong_obj": tgt_moved > MOVED_THRESHOLD and tgt_moved > src_moved,
+            C.INFO_MOVED_CORRECT: src_moved > MOVED_THRESHOLD and tgt_moved < src_moved,
+            C.INFO_MOVED_WRONG: tgt_moved > MOVED_THRESHOLD and tgt_moved > src_moved,
         }
 
     def _info(self, ik: IKResult) -> dict:
@@ -394,18 +393,18 @@ class BridgeEnv(gym.Env):
         return {
             C.INFO_SUCCESS: success,
             # Our stricter metric: on target and let go (SimplerEnv does not require the release).
-            "released_success": success and not metrics["touching_robot"],
+            C.INFO_RELEASED_SUCCESS: success and not metrics["touching_robot"],
             **metrics,
-            "grasped_ever": track.grasped_ever,
+            C.INFO_GRASPED_EVER: track.grasped_ever,
             "consecutive_grasp": track.consecutive_grasp,
             "ik_ok": ik.ok,
             "ik_flag": ik.reason,
-            "ik_failures": track.ik_failures,
-            "elapsed_steps": track.steps,
-            C.INFO_FAILURE_REASON: "diverged" if diverged else None,
+            C.INFO_IK_FAILURES: track.ik_failures,
+            C.INFO_ELAPSED_STEPS: track.steps,
+            C.INFO_FAILURE_REASON: C.FAIL_DIVERGED if diverged else None,
             C.INFO_EPISODE_SEED: self.episode_seed,
-            "config_index": self.layout.config_index if self.layout else None,
-            "instruction": self.layout.instruction if self.layout else "",
+            C.INFO_CONFIG_INDEX: self.layout.config_index if self.layout else None,
+            C.INFO_INSTRUCTION: self.layout.instruction if self.layout else "",
         }
 
     def layout_dict(self) -> dict:

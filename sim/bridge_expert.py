@@ -73,9 +73,7 @@ class BridgeExpert:
         self.env = env
         self.config = config
         self.task = env.task
-        self.rng = np.random.default_rng(0)
-        self.phase = "approach"
-        self._wait = 0
+        self.reset(0)
 
     def reset(self, seed: int) -> None:
         """Start a new episode; `seed` (usually the env's episode seed) fixes variations and noise."""

@@ -56,10 +56,28 @@ STATE_EE_POS = slice(10, 13)  # measured tool centre  [m]
 STATE_GRIPPER_OPENING = slice(13, 14)  # distance between the fingertip pads  [m]
 STATE_DIM = 14
 
+CAMERAS = (CAM_THIRD_PERSON, CAM_WRIST)
+# The instruction's gymnasium Text space: printable ASCII with the space (gymnasium's default has none).
+INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))
+MAX_INSTRUCTION_LEN = 512
+
 # --- info keys ----------------------------------------------------------------------------------------------
-INFO_SUCCESS = "success"
-INFO_FAILURE_REASON = "failure_reason"  # None, or e.g. "diverged"
+INFO_SUCCESS = "success"  # SimplerEnv's rule at this step
+INFO_RELEASED_SUCCESS = "released_success"  # ours, stricter: on target and no longer touched by the robot
+INFO_GRASPED_EVER = "grasped_ever"
+INFO_MOVED_CORRECT = "moved_correct_obj"
+INFO_MOVED_WRONG = "moved_wrong_obj"
+INFO_IK_FAILURES = "ik_failures"  # control steps whose IK was flagged so far
+INFO_ELAPSED_STEPS = "elapsed_steps"
+INFO_CONFIG_INDEX = "config_index"  # benchmark configuration, None on the training split
+INFO_INSTRUCTION = "instruction"
+INFO_FAILURE_REASON = "failure_reason"  # None, or one of the FAIL_* values
 INFO_EPISODE_SEED = "episode_seed"
+
+# Failure reasons of an episode.
+FAIL_DIVERGED = "diverged"  # the physics blew up
+FAIL_NAN_ACTION = "nan_action"  # the policy returned a non-finite action (the simulator was not stepped)
+FAIL_NOT_ON_TARGET = "not_on_target"  # ran to the end without success
 
 # Episode caps (DESIGN.md 3.3): the OneVLA release's 120 steps; SimplerEnv's 60 as an option.
 MANI_MAX_STEPS = 120

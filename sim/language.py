@@ -26,7 +26,8 @@ def object_words(name: str) -> str:
 
 
 def relative_position(delta: np.ndarray) -> str:
-    """Where a point `delta` [m] (point - gripper, base frame) is, in words: '4 cm left, 9 cm below'."""
+    """Where a point `delta` [m] (point - gripper, base frame) is relative to the gripper, as a clause:
+    '4 cm left, 9 cm below the gripper', or 'right at the gripper'."""
     parts = []
     for value, pos, neg in (
         (delta[0], "forward", "back"),
@@ -36,14 +37,14 @@ def relative_position(delta: np.ndarray) -> str:
         cm = round(abs(float(value)) * 100)
         if cm >= 1:
             parts.append(f"{cm} cm {pos if value > 0 else neg}")
-    return ", ".join(parts) if parts else "right at the gripper"
+    return ", ".join(parts) + " of the gripper" if parts else "right at the gripper"
 
 
 def chain_of_thought(phase: str, source: str, target: str, focus_name: str, focus_delta: np.ndarray) -> str:
     """One step's reasoning: the subtask, where the object that matters is, and why the next motion."""
     subtask, motion = _PHASE_TEXT[phase]
     src, tgt = object_words(source), object_words(target)
-    where = f"the {object_words(focus_name)} is {relative_position(focus_delta)} of the gripper"
+    where = f"the {object_words(focus_name)} is {relative_position(focus_delta)}"
     head, tail = f"Subtask: {subtask.format(src=src, tgt=tgt)}.", f"Next: {motion.format(src=src, tgt=tgt)}."
     if phase in ("done", "retreat"):
         return f"{head} {tail}"

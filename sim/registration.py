@@ -20,8 +20,7 @@ def register_envs() -> None:
 
     for env_id, task in bridge_env_ids().items():
         if env_id not in gym.registry:
-            # The env truncates at its own max_steps (a field of its config), so no TimeLimit wrapper here;
-            # max_episode_steps is recorded for tools that read it.
+            # The env truncates at its own max_steps (a field of its config), so no TimeLimit wrapper.
             gym.register(
                 env_id,
                 entry_point=BRIDGE_ENTRY_POINT,

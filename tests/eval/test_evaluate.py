@@ -140,3 +140,21 @@ def test_episode_log_ignores_a_truncated_line(tmp_path):
     log = EpisodeLog(path)
     assert log.done() == {("expert", "x", 0)}
     assert path.read_text().endswith("}\n")
+
+
+def test_rerun_with_other_episode_settings_into_the_same_directory_is_refused(tmp_path):
+    evaluate(_config(tmp_path, policy=("random",), episodes=1, max_steps=2))
+    with pytest.raises(ConfigError, match="max_steps=2"):
+        evaluate(_config(tmp_path, policy=("random",), episodes=1, max_steps=7))
+    with pytest.raises(ConfigError, match="split='benchmark'"):
+        evaluate(_config(tmp_path, policy=("random",), episodes=1, max_steps=2, split="train"))
+    more = evaluate(_config(tmp_path, policy=("random",), episodes=2, max_steps=2))  # more episodes: resumes
+    assert more["tasks"][TASK]["episodes"] == 2
+
+
+def test_env_fields_are_validated_when_the_config_is_built(tmp_path):
+    with pytest.raises(ConfigError, match="multiple of 28"):
+        _config(tmp_path, image_size=100)
+    with pytest.raises(ConfigError, match="max_steps"):
+        _config(tmp_path, max_steps=0)
+    assert not (tmp_path / "ev").exists()
