@@ -192,6 +192,9 @@ class BridgeEnv(gym.Env):
         for q_substep in ramp:
             d.ctrl[self._arm_act] = q_substep
             mujoco.mj_step(m, d)
+        # mj_step computes the kinematics before it integrates: bring poses, contacts and sensors up to the
+        # final state, so the observation, the metrics and the recorded mj_getState describe one instant.
+        mujoco.mj_forward(m, d)
         # mj_step resets the data itself when the positions, velocities or accelerations blow up (the reset
         # clears the counters before counting the new warning); a changed counter tells us so that a
         # divergence is never mistaken for a fresh start.
@@ -255,6 +258,7 @@ class BridgeEnv(gym.Env):
         for _ in range(SETTLE_STEPS):
             mujoco.mj_step(m, d)
         d.time = 0.0
+        mujoco.mj_forward(m, d)
         self._track = _EpisodeTrack(
             source_start=self._body_pos_base(self.task.source),
             target_start=self._body_pos_base(self.task.target),

@@ -1,5 +1,6 @@
 """The `onevla` command line: one entry point, a verb per job, each verb a frozen dataclass config (tyro).
 
+`onevla generate --suite bridge --episodes 50 --workers 2 --out runs/data/bridge`, `onevla data check DIR`,
 `onevla eval --policy expert random --suite bridge --out runs/eval`, `onevla bench --json runs/bench.json`.
 The resolved config is saved next to every output by the verb itself.
 """
@@ -11,9 +12,16 @@ from onevla.eval.evaluate import EvalConfig, evaluate
 
 def _commands() -> dict:
     """Verb -> (config class, function). Imported here so `onevla --help` lists every verb."""
+    from onevla.sim.data.generate import GenerateConfig, generate
     from onevla.tools.bench import BenchConfig, bench_main
+    from onevla.tools.data_cmd import DataConfig, data_main
 
-    return {"eval": (EvalConfig, evaluate), "bench": (BenchConfig, bench_main)}
+    return {
+        "generate": (GenerateConfig, generate),
+        "data": (DataConfig, data_main),
+        "eval": (EvalConfig, evaluate),
+        "bench": (BenchConfig, bench_main),
+    }
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -102,3 +102,39 @@ class DatasetSpec:
         """Keys a frame dict handed to the writer must have (the writer adds the index columns)."""
         return (*(IMAGE_PREFIX + c for c in self.cameras), STATE, SIM_STATE, ACTION, ACTION_EXECUTED,
                 ACTION_NATIVE, TASK_TYPE, COT, INSTRUCTION)  # fmt: skip
+
+
+# --- Extensions used by the writer, reader and checker (sim/data/writer.py, reader.py, check.py) --------
+EP_NUM_VQA = "onevla/num_vqa"  # int64: VQA rows of the episode (0: no VQA file)
+IMAGE_ENCODING = "png"  # how an image feature's {"bytes"} are encoded in the data files
+
+# LeRobot v3's own columns of meta/episodes (one row per episode).
+EPISODES_EPISODE_INDEX = "episode_index"
+EPISODES_TASKS = "tasks"  # list of task strings of the episode
+EPISODES_LENGTH = "length"  # frames
+EPISODES_DATA_CHUNK = "data/chunk_index"
+EPISODES_DATA_FILE = "data/file_index"
+EPISODES_FROM = "dataset_from_index"  # global index of the first frame
+EPISODES_TO = "dataset_to_index"  # global index one past the last frame
+EPISODES_META_CHUNK = "meta/episodes/chunk_index"
+EPISODES_META_FILE = "meta/episodes/file_index"
+STATS_PREFIX = "stats/"  # + feature + "/" + stat name: per-episode stats columns
+
+# meta/tasks.parquet columns.
+TASKS_TASK = "task"
+TASKS_TASK_INDEX = "task_index"
+
+# VQA rows: the keys a row handed to the writer has, plus the columns the writer adds.
+VQA_FRAME_INDEX = "frame_index"  # int, within the episode
+VQA_CAMERA = "camera"  # str, the camera the question is about
+VQA_QUESTION_TYPE = "question_type"
+VQA_QUESTION = "question"
+VQA_ANSWER = "answer"
+VQA_ROW_KEYS = (VQA_FRAME_INDEX, VQA_CAMERA, VQA_QUESTION_TYPE, VQA_QUESTION, VQA_ANSWER)
+# added by the writer: EPISODE_INDEX and INDEX (the global frame index)
+
+
+def episode_file(template: str, episode_index: int) -> str:
+    """The relative path of an episode's file under `template` (DATA_PATH, VQA_PATH, ...): our writer puts
+    one episode per file, `CHUNK_SIZE` files per chunk directory."""
+    return template.format(chunk_index=episode_index // CHUNK_SIZE, file_index=episode_index % CHUNK_SIZE)

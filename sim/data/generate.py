@@ -1,0 +1,241 @@
+"""`onevla generate`: record expert demonstrations of a suite into one LeRobot v3 dataset.
+
+Work items are (env_id, seed) pairs in a fixed order (tasks in suite order, then seeds). Workers (spawned
+processes, `workers > 1`) take items round-robin, run the DART-perturbed expert, render, PNG-encode and
+draw VQA items; the parent commits finished episodes to the dataset strictly in item order, so the dataset
+is the same whatever the worker count or timing, and a kill leaves a dataset holding a prefix of the items
+that loads. Rerunning the same command skips committed items and the ones recorded as failed in
+`meta/generation.json`, and completes the dataset. Failed episodes (the expert missed) are counted and
+reported, never written.
+
+Recording: at each control step the frame holds the observation *before* the step, the simulator state
+(`mj_getState`, full physics) at that moment, the clean expert label (`action`), the executed perturbed
+action (`action.executed`), the expert's native action, its chain of thought and the instruction. Recording
+stops `frames_after_done` frames after the expert reports "done" (or at the env's cap), and the episode is
+kept if the env judges it a success at that last frame.
+"""
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from onevla.errors import ConfigError
+from onevla.sim import contracts as C
+from onevla.sim.data import schema as S
+from onevla.sim.layouts import LEVELS, SPLITS
+from onevla.sim.suites import get_suite
+
+GENERATION_META = "meta/generation.json"  # our sidecar: the command's config and the failed items
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What to record and where; the resolved config is saved in the dataset's meta/generation.json."""
+
+    suite: str = "bridge"  # a suite in onevla.sim.suites.SUITES; one dataset per suite and robot
+    tasks: tuple[str, ...] = ()  # restrict to these tasks (env ids or task names); empty: the whole suite
+    episodes: int = 50  # attempts per task (seeds seed .. seed + episodes - 1); failures are not written
+    workers: int = 1  # recording processes (spawned); 1 records in this process
+    seed: int = 0  # first episode seed
+    out: str = "runs/data/bridge"  # dataset root
+    split: str = "train"  # env split to record from (train: drawn layouts; benchmark: the fixed 24)
+    randomization: str = "full"  # none | low | full
+    image_size: int = 112  # [px] a multiple of 28
+    max_steps: int = C.MANI_MAX_STEPS  # env cap in control steps
+    noise_pos: float = 0.01  # [m] DART noise std on executed translations (labels stay clean)
+    noise_rot: float = 0.0  # [rad] DART noise std on executed rotations
+    frames_after_done: int = 2  # frames kept once the expert is done (its terminal, zero-delta labels)
+    vqa_per_frame: int = 1  # VQA items drawn per recorded frame (0: none)
+    progress: bool = True  # show a progress bar (episodes/s and ETA) on stderr
+
+    def __post_init__(self):
+        get_suite(self.suite).select(self.tasks)
+        if self.episodes <= 0:
+            raise ConfigError(f"episodes must be positive; got {self.episodes}")
+        if self.workers <= 0:
+            raise ConfigError(f"workers must be positive; got {self.workers}")
+        if self.split not in SPLITS:
+            raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {self.split!r}")
+        if self.randomization not in LEVELS:
+            raise ConfigError(f"randomization must be one of {', '.join(LEVELS)}; got {self.randomization!r}")
+        if self.image_size <= 0 or self.image_size % 28:
+            raise ConfigError(f"image_size must be a positive multiple of 28; got {self.image_size}")
+        for name in ("noise_pos", "noise_rot"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
+        for name in ("max_steps", "frames_after_done", "vqa_per_frame"):
+            if getattr(self, name) < (1 if name == "max_steps" else 0):
+                raise ConfigError(f"{name} is out of range; got {getattr(self, name)}")
+
+    def items(self) -> list[tuple[str, int]]:
+        """The (env_id, seed) work items in commit order."""
+        env_ids = get_suite(self.suite).select(self.tasks)
+        return [(env_id, self.seed + i) for env_id in env_ids for i in range(self.episodes)]
+
+    def env_kwargs(self) -> dict:
+        return {"split": self.split, "randomization": self.randomization, "image_size": self.image_size,
+                "max_steps": self.max_steps}  # fmt: skip
+
+
+def dataset_spec(config: GenerateConfig) -> S.DatasetSpec:
+    """The schema of the suite's dataset at this config's image size (from a real env, so it cannot drift)."""
+    import gymnasium as gym
+    import mujoco
+
+    import onevla.sim.registration  # noqa: F401 (registers the env ids)
+
+    suite = get_suite(config.suite)
+    env = gym.make(suite.env_ids[0], **config.env_kwargs())
+    try:
+        base = env.unwrapped
+        n_state = mujoco.mj_stateSize(base.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        cameras = tuple(base.config.cameras)
+    finally:
+        env.close()
+    return S.DatasetSpec(
+        suite=suite.name, robot=suite.robot, fps=suite.fps, cameras=cameras, image_size=config.image_size,
+        state_dim=C.STATE_DIM, action_dim=C.ACTION_DIM, native_action_dim=suite.native_action_dim,
+        sim_state_dim=n_state, action_names=C.ACTION_NAMES,
+    )  # fmt: skip
+
+
+# --- recording (runs in the worker processes) ------------------------------------------------------------
+_ENVS: dict[str, object] = {}  # per process: env id -> env, built once
+
+
+def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, seed: int) -> dict:
+    """Record one expert episode. Returns {"ok", "episode" (EncodedEpisode), "meta", "vqa", "reason"}."""
+    import gymnasium as gym
+    import mujoco
+
+    import onevla.sim.registration  # noqa: F401
+    from onevla.sim.data.vqa import questions_for_frame
+    from onevla.sim.data.writer import encode_episode
+
+    suite = get_suite(config.suite)
+    if env_id not in _ENVS:
+        _ENVS[env_id] = gym.make(env_id, **config.env_kwargs())
+    env = _ENVS[env_id]
+    base = env.unwrapped
+    obs, info = env.reset(seed=seed)
+    expert = suite.make_expert(base, config.noise_pos, config.noise_rot)
+    expert.reset(seed)
+    rng = np.random.default_rng([seed, 31337])
+    sim_state = np.empty(spec.sim_state_dim)
+    frames, vqa = [], []
+    after_done = 0
+    terminated = truncated = False
+    while not (terminated or truncated) and after_done <= config.frames_after_done:
+        step = expert.act(obs)
+        mujoco.mj_getState(base.model, base.data, sim_state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        frame = {S.IMAGE_PREFIX + cam: image for cam, image in obs[C.OBS_IMAGES].items()}
+        frame.update({
+            S.STATE: obs[C.OBS_STATE],
+            S.SIM_STATE: sim_state.copy(),
+            S.ACTION: step.label,
+            S.ACTION_EXECUTED: step.action,
+            S.ACTION_NATIVE: suite.native_action(step),
+            S.TASK_TYPE: obs[C.OBS_TASK],
+            S.COT: step.cot,
+            S.INSTRUCTION: obs[C.OBS_INSTRUCTION],
+        })  # fmt: skip
+        items = questions_for_frame(base, rng, n=config.vqa_per_frame) if config.vqa_per_frame else []
+        vqa += [{"frame_index": len(frames), "camera": C.CAM_THIRD_PERSON, **dataclasses.asdict(item)}
+                for item in items]  # fmt: skip
+        frames.append(frame)
+        after_done += step.phase == "done"
+        obs, _, terminated, truncated, info = env.step(step.action)
+    if not info[C.INFO_SUCCESS]:
+        return {
+            "ok": False,
+            "reason": info[C.INFO_FAILURE_REASON] or f"{C.FAIL_NOT_ON_TARGET} ({step.phase})",
+        }
+    keys = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER, C.INFO_MOVED_CORRECT,
+            C.INFO_IK_FAILURES, C.INFO_ELAPSED_STEPS)  # fmt: skip
+    metrics = {k: info[k] for k in keys}
+    meta = {S.EP_SEED: seed, S.EP_SUITE: suite.name, S.EP_ENV_ID: env_id, S.EP_SPLIT: config.split,
+            S.EP_SCENE: base.layout_dict(), S.EP_METRICS: metrics}  # fmt: skip
+    return {"ok": True, "episode": encode_episode(spec, frames), "meta": meta, "vqa": vqa}
+
+
+# --- the parent: ordered commits --------------------------------------------------------------------------
+def generate(config: GenerateConfig) -> dict:
+    """Record every item not yet committed or known to fail; return a report of the run."""
+    from onevla.sim.data.writer import DatasetWriter
+
+    spec = dataset_spec(config)
+    root = Path(config.out)
+    writer = DatasetWriter(root, spec)
+    sidecar = root / GENERATION_META
+    previous = json.loads(sidecar.read_text()) if sidecar.exists() else {}
+    failed: dict[str, str] = previous.get("failed", {})  # "env_id|seed" -> reason
+    committed = {(ep[S.EP_ENV_ID], int(ep[S.EP_SEED])) for ep in writer.episodes_meta()}
+    todo = [it for it in config.items() if it not in committed and f"{it[0]}|{it[1]}" not in failed]
+
+    def save_sidecar() -> None:
+        tmp = sidecar.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps({"config": dataclasses.asdict(config), "failed": failed}, indent=2) + "\n")
+        os.replace(tmp, sidecar)
+
+    save_sidecar()
+    bar = _progress(len(todo), config.progress)
+    started = time.perf_counter()
+    written = 0
+    try:
+        for (env_id, seed), result in _ordered_results(config, spec, todo):
+            if result["ok"]:
+                writer.write_episode(result["episode"], result["meta"], result["vqa"])
+                written += 1
+            else:
+                failed[f"{env_id}|{seed}"] = result["reason"]
+                save_sidecar()
+            bar.update(1)
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - started
+    report = {
+        "dataset": str(root),
+        "attempted": len(todo),
+        "written": written,
+        "failed_this_run": len(todo) - written,
+        "failed_total": len(failed),
+        "episodes": writer.num_episodes,
+        "frames": writer.num_frames,
+        "seconds": round(elapsed, 1),
+        "episodes_per_s": round(len(todo) / elapsed, 3) if elapsed > 0 and todo else 0.0,
+    }
+    print(json.dumps(report, indent=2))
+    return report
+
+
+def _ordered_results(config: GenerateConfig, spec: S.DatasetSpec, todo: list[tuple[str, int]]):
+    """Yield ((env_id, seed), result) in `todo` order, recording with `config.workers` processes."""
+    if config.workers == 1:
+        for env_id, seed in todo:
+            yield (env_id, seed), record_episode(config, spec, env_id, seed)
+        return
+    ctx = get_context("spawn")  # fork was seen to hang with MuJoCo's GL contexts here (DESIGN.md 4)
+    in_flight = 2 * config.workers  # bounded look-ahead: finished episodes wait in memory for their turn
+    with ProcessPoolExecutor(config.workers, mp_context=ctx) as pool:
+        futures = {}
+        next_submit = 0
+        for position, item in enumerate(todo):
+            while next_submit < len(todo) and next_submit < position + in_flight:
+                futures[next_submit] = pool.submit(record_episode, config, spec, *todo[next_submit])
+                next_submit += 1
+            yield item, futures.pop(position).result()
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="ep", desc="generate", disable=not enabled, file=sys.stderr,
+                smoothing=0.1)  # fmt: skip
