@@ -32,6 +32,7 @@ from onevla.errors import ConfigError
 from onevla.sim.tasks import get_task
 
 GOALS = {"env_step_overhead": 1.05, "render_overhead": 1.1, "ik_ms": 0.15}  # value <= goal is ok
+MIN_GOALS = {"datagen_scaling_2w": 1.8}  # value >= goal is ok
 UNITS = {"env_step_overhead": "ratio", "render_overhead": "ratio", "ik_ms": "ms"}
 ROBOT = "WidowX"  # the env ids are "OneVLA/<robot>-<task>-v0"
 SEED = 0  # first episode seed; each later episode takes the next one
@@ -49,6 +50,7 @@ class BenchConfig:
     steps: int = 60  # env steps per measured block, driven by the scripted expert (untimed resets)
     blocks: int = 5  # interleaved repetitions; each metric is the median over blocks
     json: str | None = None  # path for the results as JSON (parent folders are created); None: print only
+    datagen_episodes: int = 4  # episodes per task recorded with 1 and then 2 workers (0: skip datagen)
 
     def __post_init__(self):
         get_task(self.task)
@@ -60,6 +62,8 @@ class BenchConfig:
         for name in ("steps", "blocks"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"BenchConfig.{name} must be at least 1; got {getattr(self, name)}")
+        if self.datagen_episodes < 0:
+            raise ConfigError(f"BenchConfig.datagen_episodes must be >= 0; got {self.datagen_episodes}")
         if self.json is not None and not self.json.strip():
             raise ConfigError("BenchConfig.json must be a file path or None; got an empty string")
 
@@ -256,6 +260,14 @@ def run_bench(config: BenchConfig) -> dict:
             value = statistics.median(blocks[name])
         value = float(value)
         metrics[name] = {"value": value, "goal": goal, "ok": bool(value <= goal), "unit": UNITS[name]}
+    datagen = _datagen(config) if config.datagen_episodes else {}
+    if datagen:
+        rate_1w, rate_2w = datagen["steady_episodes_per_s"]
+        metrics["datagen_episodes_per_s"] = {"value": rate_1w, "goal": None, "ok": True, "unit": "ep/s"}
+        scaling = rate_2w / rate_1w
+        goal = MIN_GOALS["datagen_scaling_2w"]
+        metrics["datagen_scaling_2w"] = {"value": scaling, "goal": goal, "ok": bool(scaling >= goal),
+                                         "unit": "ratio", "direction": ">="}  # fmt: skip
     counts = {
         "steps_per_block": config.steps,
         "renders_per_block": RENDER_REPS * len(base.config.cameras),
@@ -264,9 +276,29 @@ def run_bench(config: BenchConfig) -> dict:
     return {
         "metrics": metrics,
         "blocks": {**blocks, **counts},
+        "datagen": datagen,
         "config": asdict(config),
         "versions": _versions(),
     }
+
+
+def _datagen(config: BenchConfig) -> dict:
+    """Record the same items of the bridge suite with 1 and then 2 workers into scratch datasets.
+
+    The rate is the steady one (first finished episode to last), so the workers' start-up (imports, env
+    builds: about a second each) does not decide a short run's ratio; both raw rates are in the JSON."""
+    import tempfile
+
+    from onevla.sim.data.generate import GenerateConfig, generate
+
+    out: dict[str, list] = {"episodes_per_s": [], "steady_episodes_per_s": [], "seconds": []}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            report = generate(GenerateConfig(episodes=config.datagen_episodes, workers=workers, out=tmp,
+                                             image_size=config.image_size, progress=False))  # fmt: skip
+        for key in out:
+            out[key].append(report[key])
+    return out
 
 
 def format_table(result: dict) -> str:
@@ -274,7 +306,8 @@ def format_table(result: dict) -> str:
     rows = [("metric", "value", "goal", "ok")]
     for name, m in result["metrics"].items():
         unit = "" if m["unit"] == "ratio" else f" {m['unit']}"
-        rows.append((name, f"{m['value']:.3f}{unit}", f"<= {m['goal']:g}{unit}", "yes" if m["ok"] else "NO"))
+        goal = "-" if m["goal"] is None else f"{m.get('direction', '<=')} {m['goal']:g}{unit}"
+        rows.append((name, f"{m['value']:.3f}{unit}", goal, "yes" if m["ok"] else "NO"))
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
     lines = [" | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "-+-".join("-" * w for w in widths))

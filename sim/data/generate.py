@@ -189,8 +189,10 @@ def generate(config: GenerateConfig) -> dict:
     bar = _progress(len(todo), config.progress)
     started = time.perf_counter()
     written = 0
+    finished_at = []  # [s] perf_counter at each finished item, for the steady-state rate
     try:
         for (env_id, seed), result in _ordered_results(config, spec, todo):
+            finished_at.append(time.perf_counter())
             if result["ok"]:
                 writer.write_episode(result["episode"], result["meta"], result["vqa"])
                 written += 1
@@ -211,6 +213,12 @@ def generate(config: GenerateConfig) -> dict:
         "frames": writer.num_frames,
         "seconds": round(elapsed, 1),
         "episodes_per_s": round(len(todo) / elapsed, 3) if elapsed > 0 and todo else 0.0,
+        # From the first finished item to the last: without the workers' start-up (imports, env builds).
+        "steady_episodes_per_s": (
+            round((len(finished_at) - 1) / (finished_at[-1] - finished_at[0]), 3)
+            if len(finished_at) > 2
+            else 0.0
+        ),
     }
     print(json.dumps(report, indent=2))
     return report
