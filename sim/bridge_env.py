@@ -142,8 +142,7 @@ class BridgeEnv(gym.Env):
         self._free_dadr = {n: m.joint(f"{n}/free").dofadr[0] for n in self._body}
         robot_root = m.body(arm.base_body).id
         self._robot_bodies = {b for b in range(m.nbody) if self._is_descendant(b, robot_root)}
-        self._left_finger = m.body(arm.tcp_site.removesuffix("tcp") + "left_finger_link").id
-        self._right_finger = m.body(arm.tcp_site.removesuffix("tcp") + "right_finger_link").id
+        self._left_finger, self._right_finger = (m.body(b).id for b in arm.finger_bodies)
         self._cam_third = m.camera(C.CAM_THIRD_PERSON).id
         self._key_light = m.light("key").id
         self._table_geom = m.geom("table").id
@@ -363,6 +362,11 @@ class BridgeEnv(gym.Env):
             int(b) for b in bodies[bodies[:, 1] == body, 0]
         }
 
+    def fingers_touching(self, name: str) -> int:
+        """How many of the two fingers touch object `name` now (a grasp is both)."""
+        touching = self._contacts_of(self._body[name])
+        return (self._left_finger in touching) + (self._right_finger in touching)
+
     def evaluate(self) -> dict:
         """SimplerEnv's put-on metrics for the current state (DESIGN.md 3.3)."""
         t, track = self.task, self._track
@@ -373,7 +377,7 @@ class BridgeEnv(gym.Env):
         z_ok = 0 < dz and dz - track.target_half[2] - track.source_half[2] <= t.z_tolerance
         contact_ok = not t.exclusive_contact or touching <= {self._body[t.target], *self._robot_bodies}
         on_target = bool(xy_ok and z_ok and contact_ok)
-        grasped = self._left_finger in touching and self._right_finger in touching
+        grasped = self._left_finger in touching and self._right_finger in touching  # fingers_touching == 2
         src_moved = float(np.linalg.norm(src[:2] - track.source_start[:2]))
         tgt_moved = float(np.linalg.norm(tgt[:2] - track.target_start[:2]))
         return {

@@ -112,7 +112,7 @@ def build_scene(
     )
 
     arm = add_widowx(spec, world)
-    gripper = spec.body(f"{arm.tcp_site.removesuffix('tcp')}gripper_link")
+    gripper = spec.body(arm.gripper_body)
     # Behind the palm, above it, looking along the gripper's x axis and slightly toward the fingertips.
     gripper.add_camera(
         name=CAM_WRIST, pos=[0.03, 0, 0.055], xyaxes=[0, 1, 0, -0.34, 0, -0.94], fovy=WRIST_FOVY

@@ -108,7 +108,7 @@ def dataset_spec(config: GenerateConfig) -> S.DatasetSpec:
 
 
 # --- recording (runs in the worker processes) ------------------------------------------------------------
-_ENVS: dict[str, object] = {}  # per process: env id -> env, built once
+_ENVS: dict[tuple, object] = {}  # per process: (env id, env kwargs) -> env, built once
 
 
 def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, seed: int) -> dict:
@@ -121,9 +121,10 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     from onevla.sim.data.writer import encode_episode
 
     suite = get_suite(config.suite)
-    if env_id not in _ENVS:
-        _ENVS[env_id] = gym.make(env_id, **config.env_kwargs())
-    env = _ENVS[env_id]
+    key = (env_id, *sorted(config.env_kwargs().items()))
+    if key not in _ENVS:
+        _ENVS[key] = gym.make(env_id, **config.env_kwargs())
+    env = _ENVS[key]
     base = env.unwrapped
     obs, info = env.reset(seed=seed)
     expert = suite.make_expert(base, config.noise_pos, config.noise_rot)

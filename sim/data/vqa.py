@@ -95,13 +95,7 @@ def _airborne(env: BridgeEnv, name: str) -> bool:
 
 def fingers_touching(env: BridgeEnv, name: str) -> int:
     """How many of the two fingers touch object `name` now (BridgeEnv's grasp test asks for both)."""
-    m, d = env.model, env.data
-    body = m.body(name).id
-    prefix = env.arm.tcp_site.removesuffix("tcp")
-    fingers = {m.body(f"{prefix}{side}_finger_link").id for side in ("left", "right")}
-    pairs = m.geom_bodyid[d.contact.geom[: d.ncon]]  # (ncon, 2) bodies in contact
-    touching = set(pairs[pairs[:, 0] == body, 1].tolist()) | set(pairs[pairs[:, 1] == body, 0].tolist())
-    return len(fingers & touching)
+    return env.fingers_touching(name)
 
 
 def object_rgb(env: BridgeEnv, name: str) -> np.ndarray:
@@ -229,10 +223,9 @@ def source_on_target(env: BridgeEnv, rng: np.random.Generator) -> VQAItem | None
     if fingers_touching(env, t.source):
         return None
     src, tgt = _pos(env, t.source), _pos(env, t.target)
-    # The target's half extents along the base axes at its starting yaw, as BridgeEnv's metrics take them.
+    # The success rule's xy radius: the norm of the target's xy half extents (SimplerEnv's, yaw-free).
     hx, hy, hz_tgt = OBJECTS[t.target].half_extents
-    c, s = abs(np.cos(env.layout.target.yaw)), abs(np.sin(env.layout.target.yaw))
-    xy_limit = np.linalg.norm([c * hx + s * hy, s * hx + c * hy]) + SUCCESS_XY_MARGIN
+    xy_limit = np.linalg.norm([hx, hy]) + SUCCESS_XY_MARGIN
     xy_slack = xy_limit - np.linalg.norm(src[:2] - tgt[:2])
     gap = src[2] - tgt[2] - hz_tgt - OBJECTS[t.source].half_extents[2]
     if abs(xy_slack) < ON_TARGET_XY_MARGIN or (

@@ -16,6 +16,8 @@ class ArmInfo:
     arm_actuators: tuple[str, ...]  # position actuators, one per arm joint, same order
     gripper_actuator: str  # one position actuator for the coupled fingers
     tcp_site: str  # tool centre point between the fingertips
+    gripper_body: str  # the body the fingers slide in (the wrist camera rides on it)
+    finger_bodies: tuple[str, str]  # left and right finger bodies (a grasp touches both)
     home_arm_q: tuple[float, ...]  # [rad] home configuration of the arm joints
     finger_closed: float  # [m] finger joint position at gripper command -1
     finger_open: float  # [m] finger joint position at gripper command +1
