@@ -26,18 +26,21 @@ def object_words(name: str) -> str:
 
 
 def relative_position(delta: np.ndarray) -> str:
-    """Where a point `delta` [m] (point - gripper, base frame) is relative to the gripper, as a clause:
-    '4 cm left, 9 cm below the gripper', or 'right at the gripper'."""
+    """Where a point `delta` [m] (point - gripper, base frame) is relative to the gripper, as a phrase:
+    '4 cm left and 9 cm down from the gripper', or 'at the gripper'."""
     parts = []
     for value, pos, neg in (
         (delta[0], "forward", "back"),
         (delta[1], "left", "right"),
-        (delta[2], "above", "below"),
+        (delta[2], "up", "down"),
     ):
         cm = round(abs(float(value)) * 100)
         if cm >= 1:
             parts.append(f"{cm} cm {pos if value > 0 else neg}")
-    return ", ".join(parts) + " of the gripper" if parts else "right at the gripper"
+    if not parts:
+        return "at the gripper"
+    joined = parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
+    return f"{joined} from the gripper"
 
 
 def chain_of_thought(phase: str, source: str, target: str, focus_name: str, focus_delta: np.ndarray) -> str:
