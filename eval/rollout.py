@@ -14,14 +14,17 @@ RESULT_METRICS = (
 )
 
 
-def run_episode(env, policy, seed: int, options: dict | None = None) -> dict:
+def run_episode(env, policy, seed: int, options: dict | None = None, states: list | None = None) -> dict:
     """Roll `policy` out in `env` from `reset(seed=seed)` until termination or truncation.
 
     Success is judged at the last step (SimplerEnv's protocol). A policy action with NaN or Inf ends the
-    episode as failed with reason "nan_action" without stepping the simulator.
+    episode as failed with reason "nan_action" without stepping the simulator. When `states` is a list, the
+    full physics state (`mj_getState`) of every frame, the first included, is appended to it (for media).
     """
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(env.unwrapped, seed)
+    record = (lambda: states.append(env.unwrapped.physics_state())) if states is not None else (lambda: None)
+    record()
     steps, failure = 0, None
     terminated = truncated = False
     while not (terminated or truncated):
@@ -31,6 +34,7 @@ def run_episode(env, policy, seed: int, options: dict | None = None) -> dict:
             break
         obs, _, terminated, truncated, info = env.step(action)
         steps += 1
+        record()
     failure = failure or info[C.INFO_FAILURE_REASON]
     result = {key: bool(info[key]) for key in RESULT_METRICS}
     if failure is not None:

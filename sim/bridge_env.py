@@ -325,6 +325,13 @@ class BridgeEnv(gym.Env):
         p, R = self._T_base()
         return R.T @ (self.data.xpos[self._body[name]] - p)
 
+    def physics_state(self) -> np.ndarray:
+        """The full physics state (`mj_getState`, FULLPHYSICS): what a replay restores.  (n,) float64"""
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        out = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, out, spec)
+        return out
+
     def state(self) -> np.ndarray:
         """The state vector of DESIGN.md 3.2 (float32, base frame)."""
         s = np.zeros(C.STATE_DIM, dtype=np.float32)

@@ -114,7 +114,6 @@ _ENVS: dict[tuple, object] = {}  # per process: (env id, env kwargs) -> env, bui
 def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, seed: int) -> dict:
     """Record one expert episode. Returns {"ok", "episode" (EncodedEpisode), "meta", "vqa", "reason"}."""
     import gymnasium as gym
-    import mujoco
 
     import onevla.sim.registration  # noqa: F401
     from onevla.sim.data.vqa import questions_for_frame
@@ -130,17 +129,15 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     expert = suite.make_expert(base, config.noise_pos, config.noise_rot)
     expert.reset(seed)
     rng = np.random.default_rng([seed, 31337])
-    sim_state = np.empty(spec.sim_state_dim)
     frames, vqa = [], []
     after_done = 0
     terminated = truncated = False
     while not (terminated or truncated) and after_done <= config.frames_after_done:
         step = expert.act(obs)
-        mujoco.mj_getState(base.model, base.data, sim_state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         frame = {S.IMAGE_PREFIX + cam: image for cam, image in obs[C.OBS_IMAGES].items()}
         frame.update({
             S.STATE: obs[C.OBS_STATE],
-            S.SIM_STATE: sim_state.copy(),
+            S.SIM_STATE: base.physics_state(),
             S.ACTION: step.label,
             S.ACTION_EXECUTED: step.action,
             S.ACTION_NATIVE: suite.native_action(step),
