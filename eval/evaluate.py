@@ -31,6 +31,7 @@ class EvalConfig:
     max_steps: int = C.MANI_MAX_STEPS  # episode cap (120, the OneVLA release; SimplerEnv uses 60)
     image_size: int = 112  # [px] rendered observation size
     seed: int = 0  # episode i of every task uses seed + i
+    media: int = 0  # the first `media` episodes of each policy and task also go to out/media/ as HTML pages
     out: str = "runs/eval"  # output directory (episodes.jsonl, summary.json, table.md, config.json)
 
     def __post_init__(self):
@@ -42,6 +43,10 @@ class EvalConfig:
         get_suite(self.suite)
         if self.episodes <= 0:
             raise ConfigError(f"episodes must be positive; got {self.episodes}")
+        if self.media < 0:
+            raise ConfigError(
+                f"media must be >= 0 (episodes per policy and task written as HTML); got {self.media}"
+            )
         self.env_ids()  # validates `tasks`
         self.env_kwargs()  # validates the env fields
 
@@ -92,6 +97,21 @@ def _check_same_settings(path: Path, config: EvalConfig) -> None:
             )
 
 
+def _write_media(out: Path, env, policy: str, env_id: str, seed: int, states: list) -> None:
+    """The episode as a self-contained meshcat page: out/media/<policy>/<task>-seed<seed>.html."""
+    import numpy as np
+
+    from onevla.sim.meshcat_scene import export_html
+    from onevla.sim.suites import task_name
+
+    base = env.unwrapped
+    path = out / "media" / policy / f"{task_name(env_id)}-seed{seed}.html"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    title = f"{env_id} seed {seed} ({policy})"
+    export_html(base.model, np.stack(states), path, fps=env.metadata["render_fps"], title=title,
+                instruction=base.layout.instruction)  # fmt: skip
+
+
 def evaluate(config: EvalConfig) -> dict:
     """Run each (policy, task, seed) episode not yet in `out/episodes.jsonl`; write and return the summary."""
     out = Path(config.out)
@@ -110,7 +130,10 @@ def evaluate(config: EvalConfig) -> dict:
                 policy = make_policy(name)
                 todo = [s for s in seeds if (name, env_id, s) not in done]
                 for seed in todo:
-                    result = run_episode(env, policy, seed)
+                    states = [] if seed < config.seed + config.media else None
+                    result = run_episode(env, policy, seed, states=states)
+                    if states is not None:
+                        _write_media(out, env, name, env_id, seed, states)
                     log.append({"policy": name, "env_id": env_id, "split": config.split, **result})
                 rs = [
                     r

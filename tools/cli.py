@@ -15,11 +15,13 @@ def _commands() -> dict:
     from onevla.sim.data.generate import GenerateConfig, generate
     from onevla.tools.bench import BenchConfig, bench_main
     from onevla.tools.data_cmd import DataConfig, data_main
+    from onevla.tools.view import ViewConfig, view_main
 
     return {
         "generate": (GenerateConfig, generate),
         "data": (DataConfig, data_main),
         "eval": (EvalConfig, evaluate),
+        "view": (ViewConfig, view_main),
         "bench": (BenchConfig, bench_main),
     }
 

@@ -16,14 +16,16 @@ from onevla.sim.data import schema as S
 from onevla.sim.data.reader import DatasetReader
 
 
-def replay_episode(
+def episode_env(
     reader: DatasetReader,
     episode_index: int,
     image_size: int | None = None,
     cameras: tuple[str, ...] | list[str] | None = None,
-) -> dict[str, np.ndarray]:
-    """Re-render every frame of an episode.  -> camera -> (T, H, W, 3) uint8 (H = W = image_size, default
-    the recorded size); `cameras` default: the episode's cameras."""
+):
+    """The env of a recorded episode, reset to its scene (colours, lights, camera of that episode), and the
+    episode's stored states.  -> (env, states (T, n) float64). The caller closes the env.
+
+    Restore frame t with `set_frame(env, states[t])`."""
     import gymnasium as gym
     import mujoco
 
@@ -49,21 +51,42 @@ def replay_episode(
 
     states = reader.episode(episode_index, decode_images=False)[S.SIM_STATE]  # (T, n) float64
     env = gym.make(ep[S.EP_ENV_ID], **config)
+    base = env.unwrapped
+    env.reset(seed=int(scene["episode_seed"]), options=options)
+    needed = mujoco.mj_stateSize(base.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    if states.shape[1] != needed:
+        env.close()
+        raise DataError(
+            f"episode {episode_index}: sim_state has {states.shape[1]} values, the env's model "
+            f"needs {needed}; the env changed since recording"
+        )
+    return env, states
+
+
+def set_frame(env, state: np.ndarray) -> None:
+    """Restore one stored full-physics state into the (unwrapped) env's data and recompute its kinematics."""
+    import mujoco
+
+    base = env.unwrapped
+    mujoco.mj_setState(base.model, base.data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    mujoco.mj_forward(base.model, base.data)
+
+
+def replay_episode(
+    reader: DatasetReader,
+    episode_index: int,
+    image_size: int | None = None,
+    cameras: tuple[str, ...] | list[str] | None = None,
+) -> dict[str, np.ndarray]:
+    """Re-render every frame of an episode.  -> camera -> (T, H, W, 3) uint8 (H = W = image_size, default
+    the recorded size); `cameras` default: the episode's cameras."""
+    env, states = episode_env(reader, episode_index, image_size, cameras)
     try:
         base = env.unwrapped
-        env.reset(seed=int(scene["episode_seed"]), options=options)
-        model, data = base.model, base.data
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        if states.shape[1] != mujoco.mj_stateSize(model, spec):
-            raise DataError(
-                f"episode {episode_index}: sim_state has {states.shape[1]} values, the env's model "
-                f"needs {mujoco.mj_stateSize(model, spec)}; the env changed since recording"
-            )
         size = base.config.image_size
-        out = {cam: np.empty((len(states), size, size, 3), dtype=np.uint8) for cam in config["cameras"]}
+        out = {cam: np.empty((len(states), size, size, 3), dtype=np.uint8) for cam in base.config.cameras}
         for t, state in enumerate(states):
-            mujoco.mj_setState(model, data, state, spec)
-            mujoco.mj_forward(model, data)
+            set_frame(env, state)
             for cam in out:
                 out[cam][t] = base._render(cam)
         return out

@@ -158,3 +158,15 @@ def test_env_fields_are_validated_when_the_config_is_built(tmp_path):
     with pytest.raises(ConfigError, match="max_steps"):
         _config(tmp_path, max_steps=0)
     assert not (tmp_path / "ev").exists()
+
+
+def test_media_option_writes_a_page_for_the_first_episodes(tmp_path):
+    from onevla.sim.meshcat_scene import decode_commands
+
+    evaluate(_config(tmp_path, policy=("random",), episodes=2, max_steps=3, media=1))
+    pages = sorted((tmp_path / "ev" / "media").rglob("*.html"))
+    assert [p.relative_to(tmp_path / "ev" / "media").as_posix() for p in pages] == [
+        "random/PutCarrotOnPlate-seed0.html"
+    ]
+    commands = decode_commands(pages[0].read_text())
+    assert any(c.get("type") == "set_animation" for c in commands)
