@@ -36,9 +36,16 @@ def test_compiled_joint_range_matches_robots_md_in_radians(robot, joint):
     np.testing.assert_allclose(model.jnt_range[j.id], ROBOTS_MD_RANGES[joint], atol=1e-9)
 
 
-def test_robot_model_uses_implicitfast(robot):
+def test_robot_and_every_scene_use_implicitfast_at_500_hz(robot, shared_env):
+    """The stiff servos diverge under Euler (DESIGN.md 4): the robot model and every env's scene."""
+    from onevla.sim.suites import SUITES
+
     model, _ = robot
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    for env_id in SUITES["bridge"].env_ids:
+        scene = shared_env(env_id).unwrapped.model
+        assert scene.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST, env_id
+        assert scene.opt.timestep == pytest.approx(0.002), env_id
 
 
 def test_home_keyframe_is_robots_md_home(robot):
