@@ -4,6 +4,7 @@ import dataclasses
 import json
 import subprocess
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +47,12 @@ class EvalConfig:
         if self.media < 0:
             raise ConfigError(
                 f"media must be >= 0 (episodes per policy and task written as HTML); got {self.media}"
+            )
+        if self.split == "benchmark" and self.episodes > N_BENCHMARK:
+            warnings.warn(
+                f"episodes={self.episodes} > {N_BENCHMARK} on the benchmark split repeats configurations "
+                "(episode i is configuration i % 24); the 95 % intervals count repeats as independent",
+                stacklevel=2,
             )
         self.env_ids()  # validates `tasks`
         self.env_kwargs()  # validates the env fields
