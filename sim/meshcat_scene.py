@@ -145,7 +145,7 @@ def _text_command(text: str, center: np.ndarray, extent: float) -> dict:
     width = 0.6 * extent  # [m]
     obj = mg.Mesh(mg.Box([width, 1e-4, width]), material).lower()  # a thin square in the XZ plane
     T = np.eye(4)
-    T[:3, 3] = [0.0, 0.0, 0.45 * extent]
+    T[:3, 3] = np.asarray(center, dtype=float) + np.array([0.0, 0.0, 0.45 * extent])  # above the centre
     obj["object"]["matrix"] = _matrix_js(T)
     return {"type": "set_object", "path": INSTRUCTION_PATH, "object": obj}
 
@@ -422,6 +422,8 @@ class LiveScene:
         if window.server_proc is not None and window.server_proc.poll() is None:
             window.server_proc.kill()
             window.server_proc.wait(timeout=10)
+        if window.server_proc is None:  # connected to a server someone else started
+            return
         for pipe in (window.server_proc.stdout, window.server_proc.stderr):
             if pipe is not None:
                 pipe.close()

@@ -7,6 +7,7 @@ from typing import Literal
 
 import tyro
 
+from onevla.errors import DataError
 from onevla.sim.data.check import check_dataset, dataset_info
 
 
@@ -20,7 +21,11 @@ class DataConfig:
 
 def data_main(config: DataConfig) -> None:
     if config.action == "info":
-        print(json.dumps(dataset_info(config.path), indent=2))
+        try:
+            print(json.dumps(dataset_info(config.path), indent=2))
+        except DataError as exc:  # a broken dataset: say what and where, no traceback
+            print(f"{config.path}: {exc}")
+            sys.exit(1)
         return
     problems = check_dataset(config.path)
     for problem in problems:

@@ -74,6 +74,11 @@ class GenerateConfig:
         for name in ("max_steps", "frames_after_done", "vqa_per_frame"):
             if getattr(self, name) < (1 if name == "max_steps" else 0):
                 raise ConfigError(f"{name} is out of range; got {getattr(self, name)}")
+        from onevla.sim.data.vqa import VQA_TYPES
+
+        if self.vqa_per_frame > len(VQA_TYPES):
+            raise ConfigError(f"vqa_per_frame must be at most {len(VQA_TYPES)} (the question types); got "
+                              f"{self.vqa_per_frame}")  # fmt: skip
 
     def items(self) -> list[tuple[str, int]]:
         """The (env_id, seed) work items in commit order."""
@@ -146,7 +151,8 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
             S.INSTRUCTION: obs[C.OBS_INSTRUCTION],
         })  # fmt: skip
         items = questions_for_frame(base, rng, n=config.vqa_per_frame) if config.vqa_per_frame else []
-        vqa += [{"frame_index": len(frames), "camera": C.CAM_THIRD_PERSON, **dataclasses.asdict(item)}
+        # The questions are about the scene; the first camera (third-person) is the frame they are asked on.
+        vqa += [{S.VQA_FRAME_INDEX: len(frames), S.VQA_CAMERA: spec.cameras[0], **dataclasses.asdict(item)}
                 for item in items]  # fmt: skip
         frames.append(frame)
         after_done += step.phase == "done"
@@ -174,6 +180,7 @@ def generate(config: GenerateConfig) -> dict:
     writer = DatasetWriter(root, spec)
     sidecar = root / GENERATION_META
     previous = json.loads(sidecar.read_text()) if sidecar.exists() else {}
+    _check_same_recording(previous.get("config"), config, sidecar)
     failed: dict[str, str] = previous.get("failed", {})  # "env_id|seed" -> reason
     committed = {(ep[S.EP_ENV_ID], int(ep[S.EP_SEED])) for ep in writer.episodes_meta()}
     todo = [it for it in config.items() if it not in committed and f"{it[0]}|{it[1]}" not in failed]
@@ -220,6 +227,22 @@ def generate(config: GenerateConfig) -> dict:
     }
     print(json.dumps(report, indent=2))
     return report
+
+
+# Fields that do not change how an episode is recorded: a rerun may change them (more episodes, tasks, ...).
+_RUN_FIELDS = ("tasks", "episodes", "workers", "seed", "progress")
+
+
+def _check_same_recording(previous: dict | None, config: GenerateConfig, sidecar: Path) -> None:
+    """A rerun into a dataset must record the way its episodes were recorded, or the dataset would mix."""
+    if previous is None:
+        return
+    current = json.loads(json.dumps(dataclasses.asdict(config)))
+    differ = [k for k in current if k not in _RUN_FIELDS and previous.get(k) != current[k]]
+    if differ:
+        was = ", ".join(f"{k}={previous.get(k)!r}" for k in differ)
+        raise ConfigError(f"{sidecar.parent.parent} was recorded with {was}; rerun with those settings to "
+                          "complete it, or write a new dataset with another --out")  # fmt: skip
 
 
 def _ordered_results(config: GenerateConfig, spec: S.DatasetSpec, todo: list[tuple[str, int]]):

@@ -293,10 +293,23 @@ class DatasetReader:
             rows += table.select(keep).to_pylist()
         rows = sorted(rows, key=lambda r: r[S.EPISODES_EPISODE_INDEX])
         rows = [r for r in rows if r[S.EPISODES_EPISODE_INDEX] < total]  # beyond: an interrupted write
+        where = self.root / "meta" / "episodes"
         if [r[S.EPISODES_EPISODE_INDEX] for r in rows] != list(range(total)):
             raise DataError(
-                f"{self.root / 'meta' / 'episodes'}: info counts {total} episodes, the rows hold "
+                f"{where}: info counts {total} episodes, the rows hold "
                 f"episode indices {[r[S.EPISODES_EPISODE_INDEX] for r in rows][:20]}"
+            )
+        end = 0  # episodes are contiguous in global frame index, and their lengths add up to the total
+        for r in rows:
+            if r[S.EPISODES_FROM] != end or r[S.EPISODES_TO] - r[S.EPISODES_FROM] != r[S.EPISODES_LENGTH]:
+                raise DataError(
+                    f"{where}: episode {r[S.EPISODES_EPISODE_INDEX]} spans frames {r[S.EPISODES_FROM]}.."
+                    f"{r[S.EPISODES_TO]} with length {r[S.EPISODES_LENGTH]}; it should start at {end}"
+                )
+            end = r[S.EPISODES_TO]
+        if end != int(self.info["total_frames"]):
+            raise DataError(
+                f"{where}: episode lengths sum to {end}; {S.INFO_PATH} counts {self.info['total_frames']}"
             )
         return rows
 
@@ -305,9 +318,30 @@ class DatasetReader:
         if not path.is_file():
             return {}
         try:
-            return from_json(json.loads(path.read_text()))
+            stats = from_json(json.loads(path.read_text()))
         except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError, AttributeError) as exc:
             raise DataError(f"{path}: not a stats file of feature -> stat -> list ({exc})") from exc
+        counts = {
+            int(s["count"][0])
+            for key, s in stats.items()
+            if self.features.get(key, {}).get("dtype") != "image"
+        }
+        if counts and counts != {int(self.info["total_frames"])}:
+            # A writer killed between stats.json and info.json: stats.json already holds the lost episode.
+            # Never serve it: aggregate the committed episodes' own stats instead.
+            return self._committed_stats()
+        return stats
+
+    def _committed_stats(self) -> dict:
+        from onevla.sim.data.stats import aggregate
+
+        total = int(self.info["total_episodes"])
+        per_episode = []
+        for path in sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+            for row in read_parquet(path).to_pylist():
+                if row[S.EPISODES_EPISODE_INDEX] < total:
+                    per_episode.append(stats_from_row(row, self.features))
+        return aggregate(per_episode) if per_episode else {}
 
     # --- frames ------------------------------------------------------------------------------------------
     def data_path(self, episode_index: int) -> Path:
@@ -328,7 +362,7 @@ class DatasetReader:
         if S.INDEX not in table.column_names or table.num_rows == 0:
             raise DataError(f"{path}: no {S.INDEX!r} column or no rows (episode {episode_index})")
         offset = start - table.column(S.INDEX)[0].as_py()
-        rows = table.slice(offset, length)
+        rows = table.slice(max(offset, 0), length)
         index = rows.column(S.INDEX).to_numpy()
         if offset < 0 or len(index) != length or index[0] != start or index[-1] != start + length - 1:
             raise DataError(

@@ -264,10 +264,11 @@ class DatasetWriter:
         self._num_vqa = sum(r[S.EP_NUM_VQA] for r in rows)
         self._episode_stats = [stats_from_row(r, self.features) for r in rows]
         self._stats = stats_lib.aggregate(self._episode_stats) if self._episode_stats else None
-        if self._remove_leftovers(total):
-            # A killed commit may have replaced tasks and stats before info.json: write back the committed.
-            info = self._info(total, self._num_frames, len(self._tasks), self._num_vqa)
-            self._write_summary(self._tasks, self._stats or {}, info)
+        self._remove_leftovers(total)
+        # A killed commit (or a killed resume) may have replaced tasks and stats before info.json: always
+        # write back those of the committed episodes (cheap, and idempotent).
+        info = self._info(total, self._num_frames, len(self._tasks), self._num_vqa)
+        self._write_summary(self._tasks, self._stats or {}, info)
 
     def _episodes_file(self, shard: int) -> Path:
         return self.root / S.episode_file(S.EPISODES_PATH, shard)

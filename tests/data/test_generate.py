@@ -100,3 +100,10 @@ def test_invalid_generate_config_is_a_clear_error(tmp_path):
                       ({"tasks": ("Juggle",)}, "PutCarrotOnPlate")):  # fmt: skip
         with pytest.raises(ConfigError, match=match):
             _config(tmp_path, **kw)
+
+
+def test_rerun_recording_differently_into_the_same_dataset_is_refused(one_worker):
+    root, _ = one_worker
+    with pytest.raises(ConfigError, match=r"noise_pos=0\.01"):
+        generate(_config(root, noise_pos=0.02))
+    assert generate(_config(root, episodes=2))["attempted"] == 0  # the same recording: nothing left to do

@@ -191,3 +191,15 @@ def test_files_packing_several_episodes_read_as_well(tmp_path):
     np.testing.assert_array_equal(reader.frame(6)[S.STATE], written[1][1][S.STATE])
     assert reader.action_chunk(11, 2)[1].tolist() == [True, False]
     assert check_dataset(tmp_path) == []
+
+
+def test_info_json_counting_more_frames_than_the_episodes_hold_is_a_clear_error(tmp_path):
+    import json as _json
+
+    write_tiny_dataset(tmp_path)
+    info_path = tmp_path / S.INFO_PATH
+    info = _json.loads(info_path.read_text())
+    info["total_frames"] += 10
+    info_path.write_text(_json.dumps(info))
+    with pytest.raises(DataError, match="lengths sum to"):
+        DatasetReader(tmp_path)

@@ -237,8 +237,8 @@ def test_killed_writer_leaves_a_dataset_of_the_complete_episodes(tmp_path, monke
             raise KeyboardInterrupt("killed")
         real_replace(src, dst)
 
+    writer = DatasetWriter(tmp_path, TINY_SPEC)  # resuming rewrites tasks, stats and info: before the kill
     monkeypatch.setattr(os, "replace", killed)
-    writer = DatasetWriter(tmp_path, TINY_SPEC)
     frames = random_frames(4, seed=2, instruction="the task of the lost episode")
     with pytest.raises(KeyboardInterrupt):
         writer.write_episode(encode_episode(TINY_SPEC, frames), episode_meta(2), vqa_rows(4))
@@ -247,6 +247,7 @@ def test_killed_writer_leaves_a_dataset_of_the_complete_episodes(tmp_path, monke
     reader = DatasetReader(tmp_path)
     assert (reader.num_episodes, reader.num_frames, len(reader.tasks)) == (2, 12, 2)
     assert reader.episode(1)[S.INDEX].tolist() == list(range(5, 12))
+    assert reader.stats[S.STATE]["count"].tolist() == [12]  # never the lost episode's stats
     writer = DatasetWriter(tmp_path, TINY_SPEC)
     assert check_dataset(tmp_path) == []  # resuming removed the leftovers and restored tasks and stats
     assert writer.write_episode(encode_episode(TINY_SPEC, random_frames(3, 9)), episode_meta(9)) == 2
