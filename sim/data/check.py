@@ -15,7 +15,6 @@ from onevla.errors import DataError
 from onevla.sim.data import schema as S
 from onevla.sim.data import stats as stats_lib
 from onevla.sim.data.reader import (
-    VQA_SCHEMA,
     DatasetReader,
     arrow_type,
     column_values,
@@ -25,18 +24,6 @@ from onevla.sim.data.reader import (
     stats_from_row,
 )
 
-INFO_KEYS = (
-    "codebase_version",
-    "robot_type",
-    "total_episodes",
-    "total_frames",
-    "total_tasks",
-    "chunks_size",
-    "fps",
-    "splits",
-    "data_path",
-    "features",
-)
 TIMESTAMP_TOLERANCE = 1e-4  # [s] LeRobot's tolerance for timestamps against frame_index / fps
 STATS_RTOL, STATS_ATOL = 1e-5, 1e-7  # stats.json against a recomputation from the episodes' stats
 
@@ -48,7 +35,7 @@ def check_dataset(root: Path | str) -> list[str]:
         info = read_info(root)
     except DataError as exc:
         return [str(exc)]
-    problems = [f"{S.INFO_PATH}: missing key {k!r}" for k in INFO_KEYS if k not in info]
+    problems = [f"{S.INFO_PATH}: missing key {k!r}" for k in S.INFO_KEYS if k not in info]
     features = info["features"]
     for key, ft in features.items():
         try:
@@ -95,7 +82,7 @@ def _check_tasks(root: Path, total: int, problems: list[str]) -> list[str] | Non
 
 
 def _check_episode_rows(root, features, n_episodes, n_frames, problems) -> list[dict] | None:
-    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    files = S.episodes_files(root)
     if not files:
         if n_episodes:
             problems.append(f"meta/episodes: no files, info.json counts {n_episodes} episodes")
@@ -109,7 +96,12 @@ def _check_episode_rows(root, features, n_episodes, n_frames, problems) -> list[
             return None
         missing = [
             c
-            for c in (S.EPISODES_EPISODE_INDEX, S.EPISODES_TASKS, *_INDEX_COLS, *stats_columns(features))
+            for c in (
+                S.EPISODES_EPISODE_INDEX,
+                S.EPISODES_TASKS,
+                *S.EPISODES_DATA_INDEX_COLUMNS,
+                *stats_columns(features),
+            )
             if c not in table.column_names
         ]
         if missing:
@@ -146,9 +138,6 @@ def _check_episode_rows(root, features, n_episodes, n_frames, problems) -> list[
             f"meta/episodes: lengths sum to {expected_from} frames, info.json counts total_frames {n_frames}"
         )
     return rows
-
-
-_INDEX_COLS = (S.EPISODES_LENGTH, S.EPISODES_DATA_CHUNK, S.EPISODES_DATA_FILE, S.EPISODES_FROM, S.EPISODES_TO)
 
 
 def _data_file(info: dict, row: dict) -> str:
@@ -246,8 +235,8 @@ def _check_vqa(root, info, rows, problems) -> None:
         except DataError as exc:
             problems.append(f"{exc} (episode {i}, {n} VQA rows)")
             continue
-        if not table.schema.equals(VQA_SCHEMA, check_metadata=False):
-            problems.append(f"{rel}: schema {table.schema.names}, expected {VQA_SCHEMA.names}")
+        if not table.schema.equals(S.VQA_SCHEMA, check_metadata=False):
+            problems.append(f"{rel}: schema {table.schema.names}, expected {S.VQA_SCHEMA.names}")
             continue
         frame_index = table.column(S.VQA_FRAME_INDEX).to_numpy()
         if table.num_rows != n:

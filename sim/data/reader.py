@@ -26,7 +26,6 @@ from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.stats import IMAGE_STATS_SHAPE, from_json, has_stats
 
-REQUIRED_INFO_KEYS = ("fps", "features", "total_episodes", "total_frames", "total_tasks", "data_path")
 _ARROW_DTYPES = {
     "float32": pa.float32(),
     "float64": pa.float64(),
@@ -95,44 +94,16 @@ def stats_columns(features: dict[str, dict]) -> dict[str, pa.DataType]:
     return cols
 
 
-EPISODES_INDEX_COLUMNS = (
-    S.EPISODES_EPISODE_INDEX,
-    S.EPISODES_LENGTH,
-    S.EPISODES_DATA_CHUNK,
-    S.EPISODES_DATA_FILE,
-    S.EPISODES_FROM,
-    S.EPISODES_TO,
-    S.EPISODES_META_CHUNK,
-    S.EPISODES_META_FILE,
-)
-EPISODES_EXTRA_COLUMNS = {
-    S.EP_SEED: pa.int64(),
-    S.EP_SUITE: pa.string(),
-    S.EP_ENV_ID: pa.string(),
-    S.EP_SPLIT: pa.string(),
-    S.EP_SCENE: pa.string(),
-    S.EP_METRICS: pa.string(),
-    S.EP_NUM_VQA: pa.int64(),
-}
-_JSON_COLUMNS = (S.EP_SCENE, S.EP_METRICS)
-
-
 def episodes_schema(features: dict[str, dict]) -> pa.Schema:
     """Schema of meta/episodes: LeRobot v3's columns, the per-episode stats, then our EP_* columns."""
     fields = [
         pa.field(S.EPISODES_EPISODE_INDEX, pa.int64()),
         pa.field(S.EPISODES_TASKS, pa.list_(pa.string())),
     ]
-    fields += [pa.field(name, pa.int64()) for name in EPISODES_INDEX_COLUMNS[1:]]
+    fields += [pa.field(name, pa.int64()) for name in S.EPISODES_INDEX_COLUMNS[1:]]
     fields += [pa.field(name, t) for name, t in stats_columns(features).items()]
-    fields += [pa.field(name, t) for name, t in EPISODES_EXTRA_COLUMNS.items()]
+    fields += [pa.field(name, t) for name, (_, t, _) in S.EPISODES_EXTRA_COLUMNS.items()]
     return pa.schema(fields)
-
-
-VQA_SCHEMA = pa.schema(
-    [(S.EPISODE_INDEX, pa.int64()), (S.INDEX, pa.int64()), (S.VQA_FRAME_INDEX, pa.int64())]
-    + [(key, pa.string()) for key in S.VQA_ROW_KEYS[1:]]
-)
 
 
 def stats_from_row(row: dict, features: dict[str, dict]) -> dict[str, dict[str, np.ndarray]]:
@@ -168,7 +139,7 @@ def read_info(root: Path | str) -> dict:
             f"{path}: codebase_version is {version!r}, this reader needs {S.CODEBASE_VERSION!r}; convert the "
             f"dataset (LeRobot's convert_dataset_v21_to_v30 for v2.1) or regenerate it"
         )
-    missing = [k for k in REQUIRED_INFO_KEYS if k not in info]
+    missing = [k for k in S.INFO_REQUIRED_KEYS if k not in info]
     if missing:
         raise DataError(f"{path}: missing {', '.join(missing)}")
     return info
@@ -280,7 +251,7 @@ class DatasetReader:
 
     def _read_episode_rows(self) -> list[dict]:
         total = int(self.info["total_episodes"])
-        files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+        files = S.episodes_files(self.root)
         if not files:
             if total:
                 raise DataError(f"{self.root / 'meta' / 'episodes'}: no episode files, info counts {total}")
@@ -337,7 +308,7 @@ class DatasetReader:
 
         total = int(self.info["total_episodes"])
         per_episode = []
-        for path in sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        for path in S.episodes_files(self.root):
             for row in read_parquet(path).to_pylist():
                 if row[S.EPISODES_EPISODE_INDEX] < total:
                     per_episode.append(stats_from_row(row, self.features))
@@ -478,7 +449,7 @@ def terminal_action(task_type: str, last_action: np.ndarray, where: str = "") ->
 def _decode_row(row: dict) -> dict:
     """An episodes row with the JSON columns decoded."""
     out = dict(row)
-    for key in _JSON_COLUMNS:
+    for key in S.EPISODES_JSON_COLUMNS:
         if isinstance(out.get(key), str):
             try:
                 out[key] = json.loads(out[key])

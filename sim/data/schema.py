@@ -15,16 +15,21 @@ which v3 allows (it packs episodes into files up to a size limit; readers follow
 """
 
 from dataclasses import dataclass, field
+from pathlib import Path
+
+import pyarrow as pa
 
 CODEBASE_VERSION = "v3.0"
 CHUNK_SIZE = 1000  # files per chunk directory (LeRobot's default)
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+EPISODES_DIR = "meta/episodes"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VQA_PATH = "vqa/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 INFO_PATH = "meta/info.json"
 STATS_PATH = "meta/stats.json"
 TASKS_PATH = "meta/tasks.parquet"
+CHUNK_FILE_GLOB = "chunk-*/file-*.parquet"  # the parquet files of DATA_PATH, EPISODES_PATH, VQA_PATH
 STAT_NAMES = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
 
 # --- Feature keys (column names of the data files) -----------------------------------------------------
@@ -106,6 +111,25 @@ class DatasetSpec:
 
 # --- Extensions used by the writer, reader and checker (sim/data/writer.py, reader.py, check.py) --------
 EP_NUM_VQA = "onevla/num_vqa"  # int64: VQA rows of the episode (0: no VQA file)
+
+# Our EP_* columns of meta/episodes, in column order: name -> (Python type of the value handed to the
+# writer, Arrow type on disk, stored JSON-encoded?). EP_NUM_VQA is counted by the writer, not handed to it.
+EPISODES_EXTRA_COLUMNS: dict[str, tuple[type, pa.DataType, bool]] = {
+    EP_SEED: (int, pa.int64(), False),
+    EP_SUITE: (str, pa.string(), False),
+    EP_ENV_ID: (str, pa.string(), False),
+    EP_SPLIT: (str, pa.string(), False),
+    EP_SCENE: (dict, pa.string(), True),
+    EP_METRICS: (dict, pa.string(), True),
+    EP_NUM_VQA: (int, pa.int64(), False),
+}
+# The episode meta a caller hands to the writer: key -> Python type (all extras but EP_NUM_VQA).
+EPISODE_META_KEYS = {k: py for k, (py, _, _) in EPISODES_EXTRA_COLUMNS.items() if k != EP_NUM_VQA}
+EPISODES_JSON_COLUMNS = tuple(k for k, (_, _, is_json) in EPISODES_EXTRA_COLUMNS.items() if is_json)
+
+# Keys of meta/info.json: the reader needs INFO_REQUIRED_KEYS; a complete dataset (the checker) has INFO_KEYS.
+INFO_REQUIRED_KEYS = ("fps", "features", "total_episodes", "total_frames", "total_tasks", "data_path")
+INFO_KEYS = ("codebase_version", "robot_type", "chunks_size", "splits", *INFO_REQUIRED_KEYS)
 IMAGE_ENCODING = "png"  # how an image feature's {"bytes"} are encoded in the data files
 
 # LeRobot v3's own columns of meta/episodes (one row per episode).
@@ -118,6 +142,20 @@ EPISODES_FROM = "dataset_from_index"  # global index of the first frame
 EPISODES_TO = "dataset_to_index"  # global index one past the last frame
 EPISODES_META_CHUNK = "meta/episodes/chunk_index"
 EPISODES_META_FILE = "meta/episodes/file_index"
+# The int64 columns that locate an episode's frames, and all of LeRobot's int64 index columns.
+EPISODES_DATA_INDEX_COLUMNS = (
+    EPISODES_LENGTH,
+    EPISODES_DATA_CHUNK,
+    EPISODES_DATA_FILE,
+    EPISODES_FROM,
+    EPISODES_TO,
+)
+EPISODES_INDEX_COLUMNS = (
+    EPISODES_EPISODE_INDEX,
+    *EPISODES_DATA_INDEX_COLUMNS,
+    EPISODES_META_CHUNK,
+    EPISODES_META_FILE,
+)
 STATS_PREFIX = "stats/"  # + feature + "/" + stat name: per-episode stats columns
 
 # meta/tasks.parquet columns.
@@ -130,11 +168,37 @@ VQA_CAMERA = "camera"  # str, the camera the question is about
 VQA_QUESTION_TYPE = "question_type"
 VQA_QUESTION = "question"
 VQA_ANSWER = "answer"
-VQA_ROW_KEYS = (VQA_FRAME_INDEX, VQA_CAMERA, VQA_QUESTION_TYPE, VQA_QUESTION, VQA_ANSWER)
-# added by the writer: EPISODE_INDEX and INDEX (the global frame index)
+# The keys of a row handed to the writer: key -> (Python type, Arrow type on disk).
+VQA_ROW_COLUMNS: dict[str, tuple[type, pa.DataType]] = {
+    VQA_FRAME_INDEX: (int, pa.int64()),
+    VQA_CAMERA: (str, pa.string()),
+    VQA_QUESTION_TYPE: (str, pa.string()),
+    VQA_QUESTION: (str, pa.string()),
+    VQA_ANSWER: (str, pa.string()),
+}
+VQA_ROW_KEYS = tuple(VQA_ROW_COLUMNS)
+# A VQA file: EPISODE_INDEX and INDEX (the global frame index), added by the writer, then the row's keys.
+VQA_SCHEMA = pa.schema(
+    [(EPISODE_INDEX, pa.int64()), (INDEX, pa.int64())] + [(k, t) for k, (_, t) in VQA_ROW_COLUMNS.items()]
+)
 
 
 def episode_file(template: str, episode_index: int) -> str:
     """The relative path of an episode's file under `template` (DATA_PATH, VQA_PATH, ...): our writer puts
     one episode per file, `CHUNK_SIZE` files per chunk directory."""
     return template.format(chunk_index=episode_index // CHUNK_SIZE, file_index=episode_index % CHUNK_SIZE)
+
+
+def episode_of_file(path: Path) -> int:
+    """The inverse of `episode_file`: the episode index of a ".../chunk-XXX/file-YYY.parquet" path."""
+    return int(path.parent.name[len("chunk-") :]) * CHUNK_SIZE + int(path.stem[len("file-") :])
+
+
+def chunk_files(directory: Path) -> list[Path]:
+    """The "chunk-*/file-*.parquet" files under `directory` (e.g. root / "data"), sorted."""
+    return sorted(Path(directory).glob(CHUNK_FILE_GLOB))
+
+
+def episodes_files(root: Path | str) -> list[Path]:
+    """The meta/episodes parquet files of the dataset at `root`, sorted."""
+    return chunk_files(Path(root) / EPISODES_DIR)

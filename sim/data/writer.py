@@ -40,7 +40,6 @@ from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data import stats as stats_lib
 from onevla.sim.data.reader import (
-    VQA_SCHEMA,
     arrow_type,
     data_schema,
     decode_image,
@@ -55,21 +54,6 @@ DATA_FILES_SIZE_IN_MB = 100  # LeRobot's defaults, recorded in info.json (we wri
 VIDEO_FILES_SIZE_IN_MB = 200
 EPISODES_PER_META_FILE = 1000  # rows per meta/episodes file: a commit rewrites only the last one
 INDEX_FEATURES = (S.TIMESTAMP, S.FRAME_INDEX, S.EPISODE_INDEX, S.INDEX, S.TASK_INDEX)  # added by the writer
-META_KEYS = {
-    S.EP_SEED: int,
-    S.EP_SUITE: str,
-    S.EP_ENV_ID: str,
-    S.EP_SPLIT: str,
-    S.EP_SCENE: dict,
-    S.EP_METRICS: dict,
-}
-_VQA_TYPES = {
-    S.VQA_FRAME_INDEX: int,
-    S.VQA_CAMERA: str,
-    S.VQA_QUESTION_TYPE: str,
-    S.VQA_QUESTION: str,
-    S.VQA_ANSWER: str,
-}
 
 
 @dataclass(frozen=True)
@@ -222,7 +206,7 @@ class DatasetWriter:
     def episodes_meta(self) -> list[dict]:
         """Our EP_* columns of each committed episode (EP_SCENE and EP_METRICS decoded)."""
         return [
-            {k: (json.loads(row[k]) if k in (S.EP_SCENE, S.EP_METRICS) else row[k]) for k in META_KEYS}
+            {k: (json.loads(row[k]) if k in S.EPISODES_JSON_COLUMNS else row[k]) for k in S.EPISODE_META_KEYS}
             for row in self._meta
         ]
 
@@ -254,7 +238,7 @@ class DatasetWriter:
         if len(tasks) < n_tasks:
             raise DataError(f"{tasks_path}: info.json counts {n_tasks} tasks; the file holds {len(tasks)}")
         self._tasks = tasks[:n_tasks]
-        self._meta = [{k: r[k] for k in (*META_KEYS, S.EP_NUM_VQA)} for r in rows]
+        self._meta = [{k: r[k] for k in S.EPISODES_EXTRA_COLUMNS} for r in rows]
         self._num_frames = sum(r[S.EPISODES_LENGTH] for r in rows)
         if self._num_frames != info["total_frames"]:
             raise DataError(
@@ -275,7 +259,7 @@ class DatasetWriter:
 
     def _episode_files(self):
         """(path, table) of every meta/episodes file."""
-        for path in sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        for path in S.episodes_files(self.root):
             yield path, read_parquet(path)
 
     def _check_compatible(self, info: dict) -> None:
@@ -306,9 +290,8 @@ class DatasetWriter:
         leftovers = list(self.root.rglob("*.tmp"))
         for template in (S.DATA_PATH, S.VQA_PATH):
             top = self.root / template.split("/")[0]
-            for path in top.glob("chunk-*/file-*.parquet"):
-                chunk, file = int(path.parent.name[6:]), int(path.stem[5:])
-                if chunk * S.CHUNK_SIZE + file >= total:
+            for path in S.chunk_files(top):
+                if S.episode_of_file(path) >= total:
                     leftovers.append(path)
         for path in leftovers:
             path.unlink()
@@ -343,7 +326,7 @@ class DatasetWriter:
         vqa_path = self.root / S.episode_file(S.VQA_PATH, episode_index)
         if vqa:
             rows = [{S.EPISODE_INDEX: episode_index, S.INDEX: start + r[S.VQA_FRAME_INDEX], **r} for r in vqa]
-            _write_parquet(pa.Table.from_pylist(rows, schema=VQA_SCHEMA), vqa_path)
+            _write_parquet(pa.Table.from_pylist(rows, schema=S.VQA_SCHEMA), vqa_path)
         elif vqa_path.exists():  # a leftover of an uncommitted episode with this index
             vqa_path.unlink()
 
@@ -367,12 +350,7 @@ class DatasetWriter:
                 for k, s in episode_stats.items()
                 for name, v in s.items()
             },
-            S.EP_SEED: int(meta[S.EP_SEED]),
-            S.EP_SUITE: meta[S.EP_SUITE],
-            S.EP_ENV_ID: meta[S.EP_ENV_ID],
-            S.EP_SPLIT: meta[S.EP_SPLIT],
-            S.EP_SCENE: _to_json(meta[S.EP_SCENE]),
-            S.EP_METRICS: _to_json(meta[S.EP_METRICS]),
+            **_meta_columns(meta),
             S.EP_NUM_VQA: len(vqa),
         }
         previous = (
@@ -385,7 +363,7 @@ class DatasetWriter:
         n_frames, n_vqa = start + episode.length, self._num_vqa + len(vqa)
         info = self._info(episode_index + 1, n_frames, len(tasks), n_vqa)
         self._write_meta(shard, rows, tasks, stats, info)
-        self._meta.append({k: row[k] for k in (*META_KEYS, S.EP_NUM_VQA)})
+        self._meta.append({k: row[k] for k in S.EPISODES_EXTRA_COLUMNS})
         self._shard, self._tasks, self._stats, self._num_frames, self._num_vqa = (
             rows,
             tasks,
@@ -462,16 +440,28 @@ def _shard_start(n_episodes: int) -> int:
     return n_episodes - n_episodes % EPISODES_PER_META_FILE
 
 
+def _meta_columns(meta: dict) -> dict:
+    """The EP_* column values of a checked episode meta: JSON columns encoded, ints as Python ints."""
+    out = {}
+    for key, kind in S.EPISODE_META_KEYS.items():
+        value = meta[key]
+        if key in S.EPISODES_JSON_COLUMNS:
+            value = _to_json(value)
+        elif kind is int:
+            value = int(value)
+        out[key] = value
+    return out
+
+
 def _check_meta(meta: dict, suite: str) -> None:
+    keys = S.EPISODE_META_KEYS  # key -> Python type
     if not isinstance(meta, dict):
-        raise DataError(f"episode meta must be a dict with {list(META_KEYS)}; got {type(meta).__name__}")
-    missing = [k for k in META_KEYS if k not in meta]
-    extra = [k for k in meta if k not in META_KEYS]
+        raise DataError(f"episode meta must be a dict with {list(keys)}; got {type(meta).__name__}")
+    missing = [k for k in keys if k not in meta]
+    extra = [k for k in meta if k not in keys]
     if missing or extra:
-        raise DataError(
-            f"episode meta: missing {missing}, unexpected {extra}; it holds exactly {list(META_KEYS)}"
-        )
-    for key, kind in META_KEYS.items():
+        raise DataError(f"episode meta: missing {missing}, unexpected {extra}; it holds exactly {list(keys)}")
+    for key, kind in keys.items():
         value = meta[key]
         if kind is int:
             ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
@@ -487,10 +477,10 @@ def _check_meta(meta: dict, suite: str) -> None:
 
 def _check_vqa(rows: list[dict], length: int) -> None:
     for i, row in enumerate(rows):
-        if not isinstance(row, dict) or set(row) != set(_VQA_TYPES):
+        if not isinstance(row, dict) or set(row) != set(S.VQA_ROW_COLUMNS):
             given = sorted(row) if isinstance(row, dict) else type(row).__name__
-            raise DataError(f"VQA row {i}: expected exactly the keys {list(_VQA_TYPES)}; got {given}")
-        for key, kind in _VQA_TYPES.items():
+            raise DataError(f"VQA row {i}: expected exactly the keys {list(S.VQA_ROW_COLUMNS)}; got {given}")
+        for key, (kind, _) in S.VQA_ROW_COLUMNS.items():
             if not isinstance(row[key], kind) or (kind is int and isinstance(row[key], bool)):
                 raise DataError(
                     f"VQA row {i}, {key!r}: expected {kind.__name__}; got {type(row[key]).__name__}"
