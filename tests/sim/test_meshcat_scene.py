@@ -5,6 +5,7 @@ column-major object matrix, (x, y, z, w) keyframe quaternions) and compares char
 ones computed from MuJoCo's `geom_xpos` / `geom_xmat` / `geom_size` directly.
 """
 
+import re
 import socket
 import subprocess
 import urllib.request
@@ -311,6 +312,9 @@ def test_export_needs_no_network_and_no_server(bridge, tmp_path, monkeypatch):
     ms.export_html(bridge.model, np.stack([ms.frame_poses(bridge.model, bridge.data)] * 2), path, fps=5)
     page = path.read_text()
     assert "<script src" not in page and "fetch(" not in page.split("<script id=")[-1]
+    # No address anywhere in the page (viewer included) but XML namespace names, which are never fetched.
+    urls = set(re.findall(r"https?://[\w./-]+", page))
+    assert urls <= {"http://www.w3.org/1999/xhtml", "http://www.w3.org/2000/svg"}, urls
 
 
 def test_export_from_stored_states_equals_export_from_poses(bridge, tmp_path):

@@ -26,6 +26,9 @@ FLAGS = (
     "--disable-sync",
     "--no-first-run",
     "--disable-quic",
+    # No name resolves and no proxy answers: the page must draw with the network out of reach.
+    "--host-resolver-rules=MAP * ~NOTFOUND",
+    "--proxy-server=127.0.0.1:9",
     "--window-size=640,480",
     "--virtual-time-budget=3000",
 )
