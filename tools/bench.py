@@ -53,12 +53,9 @@ class BenchConfig:
     datagen_episodes: int = 4  # episodes per task recorded with 1 and then 2 workers (0: skip datagen)
 
     def __post_init__(self):
-        get_task(self.task)
-        if self.image_size <= 0 or self.image_size % 28:
-            raise ConfigError(
-                f"image_size must be a positive multiple of 28 (Qwen2.5-VL's merged patch); "
-                f"got {self.image_size}"
-            )
+        from onevla.sim.bridge_env import BridgeEnvConfig
+
+        BridgeEnvConfig(task=self.task, image_size=self.image_size)  # the env's own checks
         for name in ("steps", "blocks"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"BenchConfig.{name} must be at least 1; got {getattr(self, name)}")

@@ -30,7 +30,6 @@ import numpy as np
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
-from onevla.sim.layouts import LEVELS, SPLITS
 from onevla.sim.suites import get_suite
 
 GENERATION_META = "meta/generation.json"  # our sidecar: the command's config and the failed items
@@ -62,18 +61,12 @@ class GenerateConfig:
             raise ConfigError(f"episodes must be positive; got {self.episodes}")
         if self.workers <= 0:
             raise ConfigError(f"workers must be positive; got {self.workers}")
-        if self.split not in SPLITS:
-            raise ConfigError(f"split must be one of {', '.join(SPLITS)}; got {self.split!r}")
-        if self.randomization not in LEVELS:
-            raise ConfigError(f"randomization must be one of {', '.join(LEVELS)}; got {self.randomization!r}")
-        if self.image_size <= 0 or self.image_size % 28:
-            raise ConfigError(f"image_size must be a positive multiple of 28; got {self.image_size}")
-        for name in ("noise_pos", "noise_rot"):
+        from onevla.sim.bridge_env import BridgeEnvConfig
+
+        BridgeEnvConfig(**self.env_kwargs())  # split, randomization, image_size, max_steps: the env's checks
+        for name in ("noise_pos", "noise_rot", "frames_after_done", "vqa_per_frame"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
-        for name in ("max_steps", "frames_after_done", "vqa_per_frame"):
-            if getattr(self, name) < (1 if name == "max_steps" else 0):
-                raise ConfigError(f"{name} is out of range; got {getattr(self, name)}")
         from onevla.sim.data.vqa import VQA_TYPES
 
         if self.vqa_per_frame > len(VQA_TYPES):
