@@ -57,6 +57,19 @@ def choose_backend() -> str:
     return value
 
 
+def preload_triton() -> None:
+    """Load Triton (when installed, as beside a CUDA build of torch) before any GL context exists.
+
+    Mesa's software renderer (llvmpipe) loads its LLVM into the process with the first context; Triton's
+    library carries its own LLVM, and loading it after Mesa's crashes the process (a segmentation fault in
+    `import torchvision`, which imports Triton through torch._dynamo). Loaded first, both work. Triton does
+    not import torch, so sim/ stays torch-free; without Triton installed this does nothing."""
+    import importlib.util
+
+    if "triton" not in sys.modules and importlib.util.find_spec("triton") is not None:
+        import triton  # noqa: F401
+
+
 def render_error(exc: Exception) -> Exception:
     """A clear error for a renderer that failed to start."""
     from onevla.errors import RenderError

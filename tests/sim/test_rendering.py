@@ -59,3 +59,21 @@ def test_backend_whose_library_is_missing_is_a_render_error_naming_the_variable(
     result = _run_fresh(missing[0])
     assert result.get("error") == "RenderError", result
     assert f"MUJOCO_GL={missing[0]}" in result["message"] and "not installed" in result["message"]
+
+
+def test_a_model_can_share_the_process_with_the_renderer():
+    """Rendering with Mesa's software GL and then importing torchvision (as an eval worker does) must not
+    crash: onevla.sim loads Triton before the first GL context (sim/gl.py)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium as gym, onevla.sim.registration\n"
+        "env = gym.make('OneVLA/WidowX-PutCarrotOnPlate-v0', image_size=56)\n"
+        "env.reset(seed=0)\n"
+        "env.close()\n"
+        "import torchvision\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
