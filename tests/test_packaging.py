@@ -16,3 +16,36 @@ def test_every_package_folder_is_listed_in_pyproject():
             name = "onevla." + folder.replace("/", ".")
             assert name in setuptools["packages"], f"{folder} is not packaged as {name}"
             assert mapping.get(name) == folder, f"package-dir must map {name} to {folder}"
+
+
+def test_shipped_tokenizer_is_package_data():
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    patterns = setuptools["package-data"]["onevla.assets"]
+    shipped = {
+        p.relative_to(ROOT / "assets").as_posix() for p in (ROOT / "assets" / "tokenizer").glob("*.json")
+    }
+    covered = {
+        p.relative_to(ROOT / "assets").as_posix() for pat in patterns for p in (ROOT / "assets").glob(pat)
+    }
+    assert "tokenizer/tokenizer.json" in shipped and shipped <= covered
+
+
+def _imported_after(statement: str) -> set[str]:
+    import subprocess
+    import sys
+
+    code = f"import sys; {statement}; print(' '.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+def test_model_never_imports_the_simulator():
+    """DESIGN.md 2: model/ never imports mujoco or sim/."""
+    modules = _imported_after("import onevla.model.modeling, onevla.model.processor")
+    assert "mujoco" not in modules and not any(m.startswith("onevla.sim") for m in modules)
+
+
+def test_sim_never_imports_torch():
+    """DESIGN.md 2: a user who only wants the environments or the datasets needs no torch."""
+    modules = _imported_after("import onevla.sim.registration, onevla.sim.data.generate, onevla.sim.suites")
+    assert "torch" not in modules and "transformers" not in modules

@@ -15,6 +15,7 @@ def _commands() -> dict:
     from onevla.sim.data.generate import GenerateConfig, generate
     from onevla.tools.bench import BenchConfig, bench_main
     from onevla.tools.data_cmd import DataConfig, data_main
+    from onevla.tools.tokenizer_cmd import TokenizerConfig, tokenizer_main
     from onevla.tools.view import ViewConfig, view_main
 
     return {
@@ -23,6 +24,7 @@ def _commands() -> dict:
         "eval": (EvalConfig, evaluate),
         "view": (ViewConfig, view_main),
         "bench": (BenchConfig, bench_main),
+        "tokenizer": (TokenizerConfig, tokenizer_main),
     }
 
 

@@ -1,0 +1,254 @@
+"""OneVLA's configuration and its named presets, in one place.
+
+A config is frozen dataclasses all the way down, saved as `config.json` in every checkpoint and rebuilt from
+it (`config_from_dict`). The action layout is known to the model only through this config (DESIGN.md 2):
+its defaults are the unified 11-dim layout of DESIGN.md 3.1, and `tests/model` checks them against
+`onevla.sim.contracts`.
+
+Presets (`PRESETS`, `make_config`):
+- `tiny`: random init, about 4M backbone parameters, a forward in about 10 ms on a CPU; tests and the demo.
+- `small`: random init, tens of millions of parameters.
+- `paper`: Qwen2.5-VL-3B-Instruct from a local directory (`--backbone.path`), its pretrained ViT, a DiT-B
+  head, 224 px images.
+The presets trained from scratch use a small CNN vision tower (DESIGN.md 3.6a); the tower is a field on
+every preset, so the ViT comparison can be rerun with `vision.tower=qwen_vit`.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from onevla.errors import ConfigError
+from onevla.model.action_head import ActionHeadConfig
+from onevla.model.tokenizer import BUILTIN
+
+TOWERS = ("cnn", "qwen_vit")
+SOURCES = ("scratch", "pretrained")
+TASKS = ("navi", "mani")  # the task-type strings of observations (DESIGN.md 3.2)
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """The Qwen2.5-VL language model (and, for the ViT tower, its vision encoder sizes when from scratch)."""
+
+    source: str = "scratch"  # scratch: random init from the sizes below; pretrained: from_pretrained(path)
+    path: str = ""  # local directory of a Qwen2.5-VL checkpoint (source=pretrained); nothing downloads
+    tokenizer: str = BUILTIN  # "builtin" (the shipped byte-level BPE) or a local directory
+    hidden_size: int = 256  # width of the language model
+    num_layers: int = 4  # decoder layers
+    num_heads: int = 4  # attention heads (hidden_size % num_heads == 0)
+    num_kv_heads: int = 2  # key/value heads, grouped-query attention (num_heads % num_kv_heads == 0)
+    intermediate_size: int = 1024  # MLP width
+    rope_theta: float = 10000.0  # rotary base
+    mrope_section: tuple[int, int, int] = (8, 12, 12)  # M-RoPE split of head_dim / 2 into (t, h, w)
+    max_position_embeddings: int = 4096  # longest sequence
+    vit_depth: int = 3  # scratch Qwen ViT (vision.tower=qwen_vit): blocks
+    vit_hidden_size: int = 128  # scratch Qwen ViT width
+    vit_heads: int = 4  # scratch Qwen ViT heads
+    gradient_checkpointing: bool = False  # recompute activations in backward (the paper preset on GPUs)
+
+    def __post_init__(self):
+        _choice("backbone.source", self.source, SOURCES)
+        if self.source == "pretrained" and not self.path:
+            raise ConfigError("backbone.path must name a local Qwen2.5-VL directory when source=pretrained")
+        for name in ("hidden_size", "num_layers", "num_heads", "num_kv_heads", "intermediate_size"):
+            _positive(f"backbone.{name}", getattr(self, name))
+        if self.hidden_size % self.num_heads:
+            raise ConfigError(
+                f"backbone.hidden_size ({self.hidden_size}) must be a multiple of backbone.num_heads "
+                f"({self.num_heads})"
+            )
+        if self.num_heads % self.num_kv_heads:
+            raise ConfigError(
+                f"backbone.num_heads ({self.num_heads}) must be a multiple of backbone.num_kv_heads "
+                f"({self.num_kv_heads})"
+            )
+        head_dim = self.hidden_size // self.num_heads
+        if self.source == "scratch" and sum(self.mrope_section) * 2 != head_dim:
+            raise ConfigError(
+                f"backbone.mrope_section {self.mrope_section} must sum to head_dim / 2 = {head_dim // 2} "
+                f"(hidden_size {self.hidden_size} / num_heads {self.num_heads} / 2)"
+            )
+        if self.vit_hidden_size % self.vit_heads:
+            raise ConfigError(
+                f"backbone.vit_hidden_size ({self.vit_hidden_size}) must be a multiple of backbone.vit_heads"
+            )
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """The vision tower and the image sizes the processor prepares for it."""
+
+    tower: str = "cnn"  # cnn: small CNN whose token grid fills the image-pad positions; qwen_vit: Qwen's ViT
+    image_size: int = 112  # [px] side of the current frames (rendered at this size; multiple of the cell)
+    history_image_size: int = 48  # [px] side of navigation history frames (56 gives 4 ViT tokens)
+    cnn_channels: tuple[int, ...] = (32, 64, 128, 256)  # CNN stages; four stride-2 stages: 16 px per token
+
+    def __post_init__(self):
+        _choice("vision.tower", self.tower, TOWERS)
+        cell = self.cell
+        for name in ("image_size", "history_image_size"):
+            size = getattr(self, name)
+            if size <= 0 or size % cell:
+                raise ConfigError(
+                    f"vision.{name} must be a positive multiple of {cell} px for the {self.tower} tower "
+                    f"(one visual token per {cell} px cell); got {size}"
+                )
+        if self.tower == "cnn" and len(self.cnn_channels) != 4:
+            raise ConfigError(f"vision.cnn_channels needs 4 stages (16 px cells); got {self.cnn_channels}")
+
+    @property
+    def patch_size(self) -> int:
+        """[px] the processor's patch: 14 for Qwen's ViT; 8 for the CNN, so a merged 2x2 cell is 16 px."""
+        return 14 if self.tower == "qwen_vit" else 8
+
+    @property
+    def cell(self) -> int:
+        """[px] side of the image area behind one visual token (patch x the 2x2 merge)."""
+        return 2 * self.patch_size
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """L = lambda_action L_action + lambda_text L_text + lambda_vlm L_vlm (DESIGN.md 3.6)."""
+
+    lambda_action: float = 1.0  # flow-matching loss on the unified action
+    lambda_text: float = 0.1  # next-token cross-entropy over the <text>...</text> span of embodied samples
+    lambda_vlm: float = 0.1  # cross-entropy over the answers of VQA samples
+    stop_weight: float = 5.0  # weight of the STOP dim in navigation samples (STOP is ~1 label in 50)
+    other_dims_weight: float = 0.01  # weight of the other task's (padding) dims: near zero, keeps them ~0
+    supervise_padded_chunk: bool = True  # supervise chunk steps padded past an episode's end (DESIGN 3.5)
+    noise_draws: int = 1  # flow-noise draws per sample per step (the backbone runs once for all of them)
+
+    def __post_init__(self):
+        for name in ("lambda_action", "lambda_text", "lambda_vlm", "stop_weight", "other_dims_weight"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"loss.{name} must be >= 0; got {getattr(self, name)}")
+        _positive("loss.noise_draws", self.noise_draws)
+
+
+@dataclass(frozen=True)
+class ActionLayout:
+    """The unified action as the model knows it (DESIGN.md 3.1): which dims are whose."""
+
+    nav_dims: tuple[int, ...] = (0, 1, 2, 3)  # p_forward, p_turn_left, p_turn_right, p_stop: one-hot
+    mani_dims: tuple[int, ...] = (4, 5, 6, 7, 8, 9, 10)  # dx dy dz droll dpitch dyaw gripper
+    stop_dim: int = 3  # navigation STOP
+    delta_dims: tuple[int, ...] = (4, 5, 6, 7, 8, 9)  # normalised from [q01, q99] to [-1, 1]
+    gripper_dim: int = 10  # absolute command in [-1, 1], left as is
+
+
+@dataclass(frozen=True)
+class OneVLAConfig:
+    """Everything that determines a OneVLA model and its processor."""
+
+    preset: str = "tiny"  # the preset it was made from (a record; fields below are what count)
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    head: ActionHeadConfig = field(default_factory=ActionHeadConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    layout: ActionLayout = field(default_factory=ActionLayout)
+    cameras: tuple[str, ...] = ("third_person",)  # observation images used, in this order
+    max_history_frames: int = 8  # navigation: earlier frames shown, chosen by history_indices
+    use_state: bool = True  # feed the proprioceptive state to the head as a token
+    max_new_text_tokens: int = 96  # generate(): text tokens before </text> is forced
+    system_prompt: str = ""  # optional system turn before the user's (empty: none)
+
+    def __post_init__(self):
+        _choice("preset", self.preset, (*PRESETS, "custom"))
+        if not self.cameras:
+            raise ConfigError("cameras must name at least one observation image")
+        if self.max_history_frames < 0:
+            raise ConfigError(f"max_history_frames must be >= 0; got {self.max_history_frames}")
+        _positive("max_new_text_tokens", self.max_new_text_tokens)
+        nav, mani = self.layout.nav_dims, self.layout.mani_dims
+        if max(nav + mani) >= self.head.action_dim or len(set(nav) | set(mani)) != len(nav + mani):
+            raise ConfigError(
+                f"layout dims must be disjoint and inside head.action_dim={self.head.action_dim}; got "
+                f"nav {self.layout.nav_dims}, mani {self.layout.mani_dims}"
+            )
+        if self.head.use_state_token and not self.use_state:
+            raise ConfigError("head.use_state_token needs use_state=True (the token is made from the state)")
+
+
+def _choice(name: str, value, valid: tuple) -> None:
+    if value not in valid:
+        raise ConfigError(f"{name} must be one of {', '.join(map(str, valid))}; got {value!r}")
+
+
+def _positive(name: str, value) -> None:
+    if value <= 0:
+        raise ConfigError(f"{name} must be positive; got {value}")
+
+
+PRESETS: dict[str, dict] = {
+    # A few million parameters: trains on a laptop CPU in minutes (DESIGN.md 3.6a's prototype sizes).
+    "tiny": {"head": {"hidden_size": 192, "num_layers": 3, "num_heads": 4}},
+    # Tens of millions of parameters, still from scratch.
+    "small": {
+        "backbone": {
+            "hidden_size": 512,
+            "num_layers": 8,
+            "num_heads": 8,
+            "num_kv_heads": 4,
+            "intermediate_size": 2048,
+            "mrope_section": (8, 12, 12),
+        },
+        # At batch 1 the head's N = 10 steps are bound by reading its weights: a head much bigger than
+        # this makes a chunk cost more than 1.3 backbone forwards (`onevla bench` chunk_vs_backbone).
+        "head": {"hidden_size": 256, "num_layers": 4, "num_heads": 4, "interleave_self_attention": True},
+    },
+    # The paper's model: Qwen2.5-VL-3B-Instruct (its ViT, tokenizer and sizes from the local directory) and
+    # a DiT-B head (768 wide, 12 layers, 12 heads). `backbone.path` must be given.
+    "paper": {
+        "backbone": {"source": "pretrained", "path": "", "tokenizer": "", "gradient_checkpointing": True},
+        "vision": {"tower": "qwen_vit", "image_size": 224, "history_image_size": 56},
+        "head": {"hidden_size": 768, "num_layers": 12, "num_heads": 12, "interleave_self_attention": True},
+    },
+}
+
+_SECTIONS = {"backbone": BackboneConfig, "vision": VisionConfig, "head": ActionHeadConfig,
+             "loss": LossConfig, "layout": ActionLayout}  # fmt: skip
+
+
+def config_from_dict(values: dict) -> OneVLAConfig:
+    """A config from nested plain values (config.json, a preset plus overrides); unknown keys are errors."""
+    values = dict(values)
+    kwargs = {}
+    for key, cls in _SECTIONS.items():
+        section = dict(values.pop(key, {}) or {})
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(section) - set(names)
+        if unknown:
+            raise ConfigError(f"unknown {key} fields {sorted(unknown)}; valid: {', '.join(names)}")
+        kwargs[key] = cls(**{k: _tuple_if_list(v) for k, v in section.items()})
+    names = {f.name for f in dataclasses.fields(OneVLAConfig)}
+    unknown = set(values) - names
+    if unknown:
+        raise ConfigError(f"unknown config fields {sorted(unknown)}; valid: {', '.join(sorted(names))}")
+    return OneVLAConfig(**kwargs, **{k: _tuple_if_list(v) for k, v in values.items()})
+
+
+def config_to_dict(config: OneVLAConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+def make_config(preset: str, **overrides) -> OneVLAConfig:
+    """The named preset with `overrides` merged in: `make_config("paper", backbone={"path": d})`."""
+    _choice("preset", preset, tuple(PRESETS))
+    merged = {"preset": preset}
+    for key, value in {**PRESETS[preset], **overrides}.items():
+        if key in _SECTIONS:
+            merged[key] = {**PRESETS[preset].get(key, {}), **(value or {})}
+        else:
+            merged[key] = value
+    if preset == "paper" and not merged["backbone"].get("path"):
+        raise ConfigError(
+            "the paper preset loads Qwen2.5-VL-3B-Instruct from a local directory: give backbone.path"
+        )
+    if preset == "paper" and not merged["backbone"].get("tokenizer"):
+        merged["backbone"]["tokenizer"] = merged["backbone"]["path"]
+    return config_from_dict(merged)
+
+
+def _tuple_if_list(value):
+    return tuple(value) if isinstance(value, list) else value

@@ -1,0 +1,256 @@
+"""OneVLA: a Qwen2.5-VL backbone and a unified flow-matching DiT action head, with two verbs.
+
+- `compute_loss(batch) -> (loss, metrics)`: L = lambda_action L_action + lambda_text L_text + lambda_vlm
+  L_vlm (DESIGN.md 3.6). L_action is the head's flow-matching loss, weighted per dim by the sample's task
+  (its own dims 1, STOP `stop_weight`, the other task's padding dims `other_dims_weight`) and by the chunk
+  mask; L_text the next-token cross-entropy over the `<text>...</text>` span of embodied samples; L_vlm over
+  the answers of VQA samples, which carry no action loss. A term with nothing to supervise in a batch is
+  absent (0, never NaN).
+- `sample_actions(obs) -> (T, A)`: the backbone runs once on the prompt ending in `<action>`, the head
+  integrates N Euler steps on its cached context. Noise comes from `seed`, so a call is reproducible.
+- `generate(obs) -> (text, actions)`: greedy decoding with the KV cache after `<text>` until `</text>`,
+  then `<action>`; the head conditions on the hidden states of prompt *and* generated text. The OneVLA
+  release instead runs its action pass on the prompt alone, dropping the text; keeping the text is what a
+  model trained with chain-of-thought before `<action>` (stage 3) saw in training. The hidden states are
+  gathered during decoding (a causal model's earlier states do not change), so no second forward runs.
+
+Actions in and out of the verbs are in env units: the processor normalises targets and `sample_actions`
+unnormalises its output (unclipped; the policy clips to the action bounds).
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from onevla.errors import ConfigError
+from onevla.model import batch as B
+from onevla.model.action_head import FlowMatchingActionHead
+from onevla.model.backbone import build_vlm
+from onevla.model.config import OneVLAConfig, config_from_dict, config_to_dict
+from onevla.model.processor import OneVLAProcessor, Sample
+from onevla.model.tokenizer import ACTION_START, TEXT_END, TEXT_START
+from onevla.model.vision import MERGE, CNNTower
+
+CONFIG_FILE = "config.json"
+QWEN_CONFIG_FILE = "qwen2_5_vl_config.json"  # the backbone's architecture, to rebuild it without weights
+WEIGHTS_FILE = "model.safetensors"
+MODEL_TYPE = "onevla"
+
+
+class OneVLA(nn.Module):
+    def __init__(self, config: OneVLAConfig, processor: OneVLAProcessor | None = None, qwen_cfg=None):
+        super().__init__()
+        self.config = config
+        self.processor = processor if processor is not None else OneVLAProcessor(config)
+        self.vlm = build_vlm(config, self.processor.tokenizer, qwen_cfg)
+        hidden = self.vlm.config.text_config.hidden_size
+        v = config.vision
+        self.cnn = CNNTower(v.cnn_channels, hidden, v.patch_size) if v.tower == "cnn" else None
+        self.head = FlowMatchingActionHead(config.head, cond_dim=hidden)
+        tok = self.processor.tokenizer
+        self._text_start, self._text_end, self._action_start = tok.convert_tokens_to_ids(
+            [TEXT_START, TEXT_END, ACTION_START]
+        )
+        self._weights_cache: dict = {}
+
+    # --- backbone -----------------------------------------------------------------------------------------
+    def image_features(self, pixel_values: torch.Tensor, grid_thw: torch.Tensor) -> list[torch.Tensor]:
+        """One (tokens, hidden) tensor per image, from the configured tower."""
+        if self.cnn is not None:
+            return self.cnn(pixel_values, grid_thw)
+        visual = self.vlm.model.visual
+        merged = visual(pixel_values.to(visual.dtype), grid_thw=grid_thw).pooler_output
+        return list(torch.split(merged, (grid_thw.prod(-1) // MERGE**2).tolist()))
+
+    def encode(self, batch: dict, cache=None, use_cache: bool = False):
+        """The language model's last hidden states (B, L, hidden) over the batch's sequences (and the KV
+        cache when `use_cache`). A mismatch of image tokens and image features is a ConfigError."""
+        from transformers.modeling_outputs import BaseModelOutputWithPooling
+
+        feats = self.image_features(batch[B.PIXEL_VALUES], batch[B.IMAGE_GRID_THW])
+        n_tokens = int((batch[B.INPUT_IDS] == self.vlm.config.image_token_id).sum())
+        n_feats = sum(f.shape[0] for f in feats)
+        if n_tokens != n_feats:
+            raise ConfigError(
+                f"the sequences hold {n_tokens} image tokens but the vision tower gives {n_feats} image "
+                f"features; image_grid_thw and the image-pad tokens must agree"
+            )
+        out = self.vlm.model(
+            input_ids=batch[B.INPUT_IDS],
+            attention_mask=batch[B.ATTENTION_MASK],
+            mm_token_type_ids=batch[B.MM_TOKEN_TYPE_IDS],
+            image_grid_thw=batch[B.IMAGE_GRID_THW],
+            mm_encoder_outputs={"image": BaseModelOutputWithPooling(pooler_output=tuple(feats))},
+            cache=cache,
+            use_cache=use_cache,
+        )
+        return out.last_hidden_state, out.cache
+
+    # --- losses -------------------------------------------------------------------------------------------
+    def dim_weights(self, task_is_nav: torch.Tensor) -> torch.Tensor:
+        """(B,) -> (B, 1, A): the task's dims 1 (navigation STOP `stop_weight`), the other task's dims
+        `other_dims_weight` (they are padding: zeros the model should learn to leave alone)."""
+        loss, layout, dim = self.config.loss, self.config.layout, self.config.head.action_dim
+        nav = torch.full((dim,), loss.other_dims_weight)
+        nav[list(layout.nav_dims)] = 1.0
+        nav[layout.stop_dim] = loss.stop_weight
+        mani = torch.full((dim,), loss.other_dims_weight)
+        mani[list(layout.mani_dims)] = 1.0
+        return torch.where(task_is_nav[:, None], nav, mani)[:, None, :].to(task_is_nav.device)
+
+    def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+        cfg = self.config.loss
+        hidden, _ = self.encode(batch)
+        metrics: dict[str, float] = {}
+        total = hidden.new_zeros(())
+
+        # Text: next-token cross-entropy where labels are set (label at i is predicted from position i-1).
+        labels = batch[B.LABELS][:, 1:]
+        supervised = labels != B.IGNORE_INDEX
+        if supervised.any():
+            logits = self.vlm.lm_head(hidden[:, :-1][supervised])
+            ce = F.cross_entropy(logits.float(), labels[supervised], reduction="none")
+            is_vqa = batch[B.IS_VQA][:, None].expand_as(labels)[supervised]
+            for name, select, weight in (("text", ~is_vqa, cfg.lambda_text), ("vlm", is_vqa, cfg.lambda_vlm)):
+                if select.any():
+                    term = ce[select].mean()
+                    total = total + weight * term
+                    metrics[f"loss/{name}"] = float(term.detach())
+
+        # Actions: flow matching on the samples that carry a chunk.
+        has_action = batch[B.HAS_ACTION]
+        if has_action.any():
+            idx = has_action.nonzero().squeeze(1)
+            ctx = self.head.prepare(hidden[idx], batch[B.ATTENTION_MASK][idx].bool())
+            task_is_nav = batch[B.TASK_IS_NAV][idx]
+            weights = self.dim_weights(task_is_nav).expand(-1, self.config.head.horizon, -1)
+            if not cfg.supervise_padded_chunk:
+                weights = weights * batch[B.CHUNK_MASK][idx][:, :, None]
+            state = batch[B.STATE][idx] if self.config.head.use_state_token else None
+            actions = batch[B.ACTIONS][idx]
+            per_sample = self.head.loss(actions, weights, ctx, state, noise_draws=cfg.noise_draws)
+            term = per_sample.mean()
+            total = total + cfg.lambda_action * term
+            metrics["loss/action"] = float(term.detach())
+            for task, select in (("navi", task_is_nav), ("mani", ~task_is_nav)):
+                if select.any():
+                    metrics[f"loss/action/{task}"] = float(per_sample[select].mean().detach())
+        metrics["loss"] = float(total.detach())
+        return total, metrics
+
+    # --- inference ----------------------------------------------------------------------------------------
+    def _noise_generator(self, seed: int | None) -> torch.Generator | None:
+        if seed is None:
+            return None
+        return torch.Generator(device=self._device()).manual_seed(int(seed))
+
+    def _device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    def _to_device(self, batch: dict) -> dict:
+        device = self._device()
+        return {k: v.to(device) for k, v in batch.items()}
+
+    def _head_sample(self, hidden, mask, state, seed, num_steps) -> np.ndarray:
+        ctx = self.head.prepare(hidden, mask)
+        state = state if self.config.head.use_state_token else None
+        gen = self._noise_generator(seed)
+        actions = self.head.sample(ctx, state, generator=gen, num_steps=num_steps)
+        return self.processor.unnormalize_actions(actions.float().cpu().numpy())
+
+    @torch.inference_mode()
+    def sample_actions(self, obs: Sample | list[Sample], seed: int | None = None, num_steps=None):
+        """(T, A) for one observation, (B, T, A) for a list: env units, unclipped. `seed` fixes the noise."""
+        samples = [obs] if isinstance(obs, Sample) else list(obs)
+        batch = self._to_device(self.processor(samples))
+        hidden, _ = self.encode(batch)
+        out = self._head_sample(hidden, batch[B.ATTENTION_MASK].bool(), batch[B.STATE], seed, num_steps)
+        return out[0] if isinstance(obs, Sample) else out
+
+    @torch.inference_mode()
+    def generate(self, obs: Sample, seed: int | None = None, max_new_tokens: int | None = None):
+        """(chain-of-thought text, (T, A) actions): greedy text after `<text>` until `</text>` (forced after
+        `max_new_tokens`), then the action pass on prompt + text + `<action>`."""
+        limit = max_new_tokens or self.config.max_new_text_tokens
+        prompt = Sample(**{**obs.__dict__, "text": None, "answer": None, "question": None, "actions": None})
+        batch = self._to_device(self.processor([prompt], with_action_token=False))
+        start = torch.tensor([[self._text_start]], device=self._device())
+        batch[B.INPUT_IDS] = torch.cat([batch[B.INPUT_IDS], start], 1)
+        batch[B.ATTENTION_MASK] = torch.cat([batch[B.ATTENTION_MASK], torch.ones_like(start)], 1)
+        batch[B.MM_TOKEN_TYPE_IDS] = torch.cat([batch[B.MM_TOKEN_TYPE_IDS], torch.zeros_like(start)], 1)
+        hidden, cache = self.encode(batch, use_cache=True)
+        rope_delta = self.vlm.model.rope_deltas  # (1, 1): M-RoPE position minus sequence index for text
+        states, generated = [hidden], []
+        position = hidden.shape[1]  # sequence index of the next token
+        while not generated or generated[-1] != self._action_start:
+            if generated and generated[-1] == self._text_end:
+                token = self._action_start
+            elif len(generated) >= limit:
+                token = self._text_end
+            else:
+                token = int(self.vlm.lm_head(states[-1][:, -1]).argmax(-1))
+                if token == self._action_start:  # the text is closed before acting
+                    token = self._text_end
+            generated.append(token)
+            pos = (torch.tensor([[position]], device=self._device()) + rope_delta).expand(3, 1, 1)
+            out = self.vlm.model(
+                input_ids=torch.tensor([[token]], device=self._device()),
+                position_ids=pos,
+                cache=cache,
+                use_cache=True,
+            )
+            cache = out.cache
+            states.append(out.last_hidden_state)
+            position += 1
+        hidden = torch.cat(states, 1)
+        mask = torch.ones(hidden.shape[:2], dtype=torch.bool, device=hidden.device)
+        actions = self._head_sample(hidden, mask, batch[B.STATE], seed, None)[0]
+        text_ids = [t for t in generated if t not in (self._text_end, self._action_start)]
+        return self.processor.tokenizer.decode(text_ids), actions
+
+    # --- files --------------------------------------------------------------------------------------------
+    def save_pretrained(self, directory: str | Path) -> None:
+        """`config.json`, `model.safetensors` (shared tensors such as tied embeddings handled by
+        safetensors' save_model), the Qwen processor's files and `normalizer.json`. Nothing pickled."""
+        from safetensors.torch import save_model
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        payload = {"model_type": MODEL_TYPE, **config_to_dict(self.config)}
+        (directory / CONFIG_FILE).write_text(json.dumps(payload, indent=1))
+        (directory / QWEN_CONFIG_FILE).write_text(self.vlm.config.to_json_string())
+        save_model(self, str(directory / WEIGHTS_FILE))
+        self.processor.save_pretrained(directory)
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, device: str | torch.device = "cpu") -> "OneVLA":
+        """The model saved in `directory` by `save_pretrained`, on `device`; never touches the network."""
+        from safetensors.torch import load_model
+        from transformers import Qwen2_5_VLConfig
+
+        directory = Path(directory)
+        for name in (CONFIG_FILE, QWEN_CONFIG_FILE, WEIGHTS_FILE):
+            if not (directory / name).is_file():
+                raise ConfigError(f"{directory} is not a OneVLA checkpoint: {name} is missing")
+        values = json.loads((directory / CONFIG_FILE).read_text())
+        if values.pop("model_type", None) != MODEL_TYPE:
+            raise ConfigError(f"{directory / CONFIG_FILE} is not a OneVLA config (model_type {MODEL_TYPE!r})")
+        config = config_from_dict(values)
+        processor = OneVLAProcessor.from_pretrained(directory, config)
+        qwen_cfg = Qwen2_5_VLConfig.from_json_file(str(directory / QWEN_CONFIG_FILE))
+        model = cls(config, processor, qwen_cfg=qwen_cfg)
+        load_model(model, str(directory / WEIGHTS_FILE), device=str(device))
+        return model.to(device).eval()
+
+
+def parameter_table(model: OneVLA) -> dict[str, int]:
+    """Parameters per module: language model (embeddings included, tied head once), vision tower, head."""
+    lm = sum(p.numel() for p in model.vlm.model.language_model.parameters())
+    tower = model.cnn if model.cnn is not None else model.vlm.model.visual
+    vision = sum(p.numel() for p in tower.parameters())
+    head = sum(p.numel() for p in model.head.parameters())
+    return {"language_model": lm, "vision_tower": vision, "action_head": head, "total": lm + vision + head}

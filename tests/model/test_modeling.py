@@ -1,0 +1,246 @@
+import json
+import math
+import os
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from model_helpers import image, make_processor, mani_sample, nav_sample, tiny_config, tiny_model, vqa_sample
+
+from onevla.errors import ConfigError
+from onevla.model import batch as B
+from onevla.model.modeling import OneVLA, parameter_table
+from onevla.model.processor import Sample
+
+GOLDEN = Path(__file__).parent / "golden" / "tiny_forward.json"
+COT = "Subtask: grasp the carrot. Next: close the gripper on it."
+
+
+def _train(model, samples, steps: int, lr_head: float = 3e-3, lr_backbone: float = 3e-4) -> list[float]:
+    """Adam with a cosine decay on one fixed batch; the losses of each step. The backbone takes a tenth of
+    the head's rate: at the head's rate the random-init language model's features move faster than the
+    head can follow, and samples that differ only in their images are not told apart."""
+    batch = model.processor(samples)
+    backbone = [p for name, p in model.named_parameters() if not name.startswith("head.")]
+    opt = torch.optim.Adam(
+        [{"params": model.head.parameters(), "lr": lr_head}, {"params": backbone, "lr": lr_backbone}]
+    )
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    model.train()
+    losses = []
+    for _ in range(steps):
+        loss, _ = model.compute_loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        schedule.step()
+        losses.append(float(loss.detach()))
+    return losses
+
+
+def _eval_loss(model, samples, seed: int = 123, repeats: int = 1) -> dict[str, float]:
+    """The loss terms on a batch with fixed flow noise, averaged over `repeats` noise seeds (the flow-matching
+    loss of one (t, eps) draw is heavy-tailed: a t near 1 leaves little of eps in x_t to predict)."""
+    batch = model.processor(samples)
+    runs = []
+    with torch.no_grad():
+        for r in range(repeats):
+            torch.manual_seed(seed + r)
+            runs.append(model.compute_loss(batch)[1])
+    return {k: float(np.mean([run[k] for run in runs])) for k in runs[0]}
+
+
+@pytest.fixture(scope="module")
+def text_model():
+    """A tiny model overfitted on one chain of thought (and its action chunk)."""
+    torch.set_num_threads(1)
+    model = tiny_model(1)
+    _train(model, [mani_sample(0, text=COT)], steps=80)
+    return model.eval()
+
+
+OVERFIT_CASES = {
+    "mani": ([mani_sample(0), mani_sample(1)], "loss/action"),
+    "navi": ([nav_sample(0), nav_sample(1)], "loss/action"),
+    "vqa": ([vqa_sample(0)], "loss/vlm"),
+    "text": ([mani_sample(0, text=COT)], "loss/text"),
+}
+
+
+@pytest.mark.parametrize("case", list(OVERFIT_CASES))
+def test_model_overfits_one_small_batch_of_each_task_type(case):
+    samples, term = OVERFIT_CASES[case]
+    model = tiny_model(0, loss={"noise_draws": 4}, vision={"image_size": 64, "history_image_size": 32})
+    before = _eval_loss(model, samples, repeats=16)[term]
+    _train(model, samples, steps=200)
+    after = _eval_loss(model, samples, repeats=16)[term]
+    assert after < before / 10, f"{term}: {before:.4f} -> {after:.4f}"
+
+
+def test_text_generation_stops_at_the_end_of_text_token(text_model):
+    text, actions = text_model.generate(mani_sample(0), seed=0)
+    assert text == COT  # greedy decoding reproduces the learnt text and stops at </text>
+    assert actions.shape == (5, 11) and np.isfinite(actions).all()
+
+
+def test_generation_is_forced_to_close_its_text_after_the_token_limit(text_model):
+    text, _ = text_model.generate(mani_sample(0), seed=0, max_new_tokens=3)
+    assert text == text_model.processor.tokenizer.decode(
+        text_model.processor.tokenizer(COT, add_special_tokens=False)["input_ids"][:3]
+    )
+
+
+def test_generate_conditions_the_action_pass_on_prompt_and_generated_text(text_model):
+    """The hidden states gathered while decoding with the KV cache equal one forward over prompt + text."""
+    text, actions = text_model.generate(mani_sample(0), seed=5)
+    with_text = mani_sample(0, text=text)
+    np.testing.assert_allclose(actions, text_model.sample_actions(with_text, seed=5), atol=1e-4)
+    assert not np.allclose(actions, text_model.sample_actions(mani_sample(0), seed=5), atol=1e-4)
+
+
+def test_sample_actions_is_reproducible_with_a_seed_and_varies_with_it():
+    model = tiny_model(0).eval()
+    obs = mani_sample(0)
+    a, b, c = (model.sample_actions(obs, seed=s) for s in (7, 7, 8))
+    assert a.shape == (5, 11)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    batch = model.sample_actions([obs, mani_sample(1)], seed=7)
+    assert batch.shape == (2, 5, 11)
+
+
+def test_batch_without_text_has_no_text_loss_and_stays_finite():
+    model = tiny_model(0)
+    loss, metrics = model.compute_loss(model.processor([mani_sample(0), nav_sample(0)]))
+    assert "loss/text" not in metrics and "loss/vlm" not in metrics
+    assert math.isfinite(float(loss.detach())) and {"loss/action/mani", "loss/action/navi"} <= set(metrics)
+    loss.backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+def test_vqa_batch_has_no_action_loss():
+    model = tiny_model(0)
+    loss, metrics = model.compute_loss(model.processor([vqa_sample(0)]))
+    assert "loss/action" not in metrics and metrics["loss/vlm"] > 0
+    loss.backward()
+    assert all(p.grad is None or not p.grad.any() for p in model.head.parameters())
+
+
+def test_task_masks_weight_own_dims_stop_and_padding_dims():
+    model = tiny_model(0)
+    w = model.dim_weights(torch.tensor([True, False]))[:, 0]
+    loss = model.config.loss
+    assert w[0, :3].tolist() == [1, 1, 1] and w[0, 3] == loss.stop_weight
+    assert torch.allclose(w[0, 4:], torch.tensor(loss.other_dims_weight))
+    assert w[1, 4:].tolist() == [1] * 7 and torch.allclose(w[1, :4], torch.tensor(loss.other_dims_weight))
+
+
+def test_image_tokens_that_do_not_match_the_image_features_are_a_clear_error():
+    model = tiny_model(0)
+    batch = model.processor([mani_sample(0)])
+    pad = model.processor.tokenizer.convert_tokens_to_ids("<|image_pad|>")
+    ids = batch[B.INPUT_IDS]
+    ids[0, int((ids[0] == pad).nonzero()[0])] = model.processor.pad_id  # one image token fewer
+    with pytest.raises(ConfigError, match="48 image tokens but the vision tower gives 49"):
+        model.compute_loss(batch)
+
+
+def test_save_then_load_gives_identical_outputs_without_network(tmp_path, monkeypatch):
+    model = tiny_model(0).eval()
+    model.save_pretrained(tmp_path / "ckpt")
+
+    def no_network(*args, **kwargs):
+        raise AssertionError("loading a checkpoint tried to open a network connection")
+
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    loaded = OneVLA.from_pretrained(tmp_path / "ckpt")
+    obs = mani_sample(3, text=COT)
+    np.testing.assert_array_equal(loaded.sample_actions(obs, seed=1), model.sample_actions(obs, seed=1))
+    assert _eval_loss(loaded, [obs, vqa_sample(0)]) == _eval_loss(model, [obs, vqa_sample(0)])
+    files = {p.name for p in (tmp_path / "ckpt").rglob("*") if p.is_file()}
+    assert {"config.json", "model.safetensors", "normalizer.json", "tokenizer.json"} <= files
+    assert not [f for f in files if f.endswith((".bin", ".pt", ".pth", ".pkl", ".pickle"))]  # nothing pickled
+
+
+def test_loading_something_that_is_not_a_checkpoint_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match=r"is not a OneVLA checkpoint"):
+        OneVLA.from_pretrained(tmp_path)
+
+
+def test_vit_tower_is_selectable_on_a_scratch_preset():
+    model = tiny_model(0, vision={"tower": "qwen_vit", "history_image_size": 56})
+    assert model.cnn is None and model.vlm.model.visual is not None
+    loss, metrics = model.compute_loss(model.processor([nav_sample(0, history=2), mani_sample(0)]))
+    assert math.isfinite(float(loss.detach())) and "loss/action/navi" in metrics
+
+
+def test_pretrained_backbone_loads_from_a_local_directory(tmp_path):
+    """The paper preset's path, with a tiny random Qwen2.5-VL saved locally standing in for the 3B."""
+    from transformers import Qwen2_5_VLForConditionalGeneration
+
+    from onevla.model.backbone import qwen_config
+    from onevla.model.config import make_config
+    from onevla.model.processor import build_qwen_processor
+    from onevla.model.tokenizer import BUILTIN, load_tokenizer
+
+    scratch = tiny_config(vision={"tower": "qwen_vit", "history_image_size": 56})
+    base_tokenizer = load_tokenizer(BUILTIN)  # as a Qwen checkpoint ships it: no OneVLA tokens yet
+    torch.manual_seed(0)
+    qwen = Qwen2_5_VLForConditionalGeneration(qwen_config(scratch, base_tokenizer))
+    qwen.save_pretrained(tmp_path / "qwen")
+    processor = build_qwen_processor(scratch)
+    processor.tokenizer = base_tokenizer
+    processor.save_pretrained(tmp_path / "qwen")
+
+    backbone = {"path": str(tmp_path / "qwen"), "gradient_checkpointing": False}
+    head = {"hidden_size": 64, "num_layers": 2, "num_heads": 4}
+    config = make_config("paper", backbone=backbone, vision={"image_size": 112}, head=head)
+    model = OneVLA(config, make_processor(config))
+    embed = model.vlm.get_input_embeddings().weight
+    assert embed.shape[0] == len(base_tokenizer) + 4  # the OneVLA tokens were added and embeddings resized
+    torch.testing.assert_close(embed[: len(base_tokenizer)], qwen.get_input_embeddings().weight)
+    torch.testing.assert_close(
+        model.vlm.model.visual.patch_embed.proj.weight, qwen.model.visual.patch_embed.proj.weight
+    )
+    assert math.isfinite(model.compute_loss(model.processor([mani_sample(0, text=COT)]))[1]["loss"])
+
+
+def test_tiny_preset_is_a_few_million_parameters():
+    from onevla.model.config import make_config
+
+    config = make_config("tiny")
+    model = OneVLA(config, make_processor(config))
+    table = parameter_table(model)
+    assert 2e6 < table["language_model"] < 8e6 and table["total"] < 15e6
+
+
+def test_golden_seeded_forward():
+    """A seeded tiny forward must not move silently. After an intended change, regenerate with
+    `ONEVLA_REGENERATE_GOLDEN=1 .venv/bin/python -m pytest tests/model/test_modeling.py -k golden`
+    and commit tests/model/golden/tiny_forward.json with a note on why it moved."""
+    model = tiny_model(0).eval()
+    samples = [mani_sample(0, text=COT), nav_sample(1), vqa_sample(2)]
+    got = {
+        "metrics": _eval_loss(model, samples, seed=0),
+        "actions": model.sample_actions(mani_sample(0), seed=0).round(6).tolist(),
+    }
+    if os.environ.get("ONEVLA_REGENERATE_GOLDEN"):
+        GOLDEN.parent.mkdir(exist_ok=True)
+        GOLDEN.write_text(json.dumps(got, indent=1))
+    want = json.loads(GOLDEN.read_text())
+    assert set(got["metrics"]) == set(want["metrics"])
+    for key, value in want["metrics"].items():
+        assert got["metrics"][key] == pytest.approx(value, rel=1e-4, abs=1e-5), key
+    np.testing.assert_allclose(got["actions"], want["actions"], atol=1e-4)
+
+
+def test_trained_model_sees_state_and_images(text_model):
+    """At init the head ignores its conditions (AdaLN-zero gates start at zero); once trained it must not."""
+    obs = mani_sample(0)
+    other = Sample(**{**obs.__dict__, "state": obs.state + 0.5})
+    a = text_model.sample_actions(obs, seed=0)
+    assert not np.allclose(a, text_model.sample_actions(other, seed=0), atol=1e-3)
+    blank = Sample(**{**obs.__dict__, "images": {"third_person": image(99)}})
+    assert not np.allclose(a, text_model.sample_actions(blank, seed=0), atol=1e-3)
