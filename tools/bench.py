@@ -51,6 +51,8 @@ class BenchConfig:
     blocks: int = 5  # interleaved repetitions; each metric is the median over blocks
     json: str | None = None  # path for the results as JSON (parent folders are created); None: print only
     datagen_episodes: int = 4  # episodes per task recorded with 1 and then 2 workers (0: skip datagen)
+    model_presets: tuple[str, ...] = ("small", "tiny")  # chunk_vs_backbone per preset (empty: skip)
+    model_reps: int = 10  # timed backbone / chunk pairs per preset
 
     def __post_init__(self):
         from onevla.sim.bridge_env import BridgeEnvConfig
@@ -61,6 +63,14 @@ class BenchConfig:
                 raise ConfigError(f"BenchConfig.{name} must be at least 1; got {getattr(self, name)}")
         if self.datagen_episodes < 0:
             raise ConfigError(f"BenchConfig.datagen_episodes must be >= 0; got {self.datagen_episodes}")
+        from onevla.model.config import PRESETS
+
+        scratch = [p for p in PRESETS if p != "paper"]  # the paper preset needs its weights on disk
+        for preset in self.model_presets:
+            if preset not in scratch:
+                raise ConfigError(f"BenchConfig.model_presets: {preset!r} is not one of {', '.join(scratch)}")
+        if self.model_reps < 1:
+            raise ConfigError(f"BenchConfig.model_reps must be at least 1; got {self.model_reps}")
         if self.json is not None and not self.json.strip():
             raise ConfigError("BenchConfig.json must be a file path or None; got an empty string")
 
@@ -265,6 +275,12 @@ def run_bench(config: BenchConfig) -> dict:
         goal = MIN_GOALS["datagen_scaling_2w"]
         metrics["datagen_scaling_2w"] = {"value": scaling, "goal": goal, "ok": bool(scaling >= goal),
                                          "unit": "ratio", "direction": ">="}  # fmt: skip
+    model = {}
+    if config.model_presets:
+        from onevla.tools.bench_model import model_metrics
+
+        model_part, model = model_metrics(config.model_presets, config.model_reps)
+        metrics.update(model_part)
     counts = {
         "steps_per_block": config.steps,
         "renders_per_block": RENDER_REPS * len(base.config.cameras),
@@ -274,6 +290,7 @@ def run_bench(config: BenchConfig) -> dict:
         "metrics": metrics,
         "blocks": {**blocks, **counts},
         "datagen": datagen,
+        "model": model,
         "config": asdict(config),
         "versions": _versions(),
     }

@@ -13,10 +13,10 @@ EXPECTED_GOALS = {"env_step_overhead": 1.05, "render_overhead": 1.1, "ik_ms": 0.
 
 def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, capsys):
     path = tmp_path / "out" / "bench.json"  # the parent folder does not exist yet
-    bench_main(BenchConfig(steps=5, blocks=2, json=str(path), datagen_episodes=0))
+    bench_main(BenchConfig(steps=5, blocks=2, json=str(path), datagen_episodes=0, model_presets=()))
 
     result = json.loads(path.read_text())
-    assert set(result) == {"metrics", "blocks", "datagen", "config", "versions"}
+    assert set(result) == {"metrics", "blocks", "datagen", "model", "config", "versions"}
     assert set(result["metrics"]) == set(EXPECTED_GOALS) == set(GOALS)
     for name, metric in result["metrics"].items():
         assert math.isfinite(metric["value"]) and metric["value"] > 0, name
@@ -43,6 +43,9 @@ def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, caps
         {"image_size": 0},
         {"json": ""},
         {"datagen_episodes": -1},
+        {"model_presets": ("paper",)},
+        {"model_presets": ("huge",)},
+        {"model_reps": 0},
     ],
     ids=lambda f: "-".join(f"{k}={v}" for k, v in f.items()),
 )
@@ -53,7 +56,7 @@ def test_invalid_bench_config_raises_config_error(field):
 
 def test_datagen_metrics_compare_one_and_two_workers(tmp_path):
     path = tmp_path / "bench.json"
-    bench_main(BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=1))
+    bench_main(BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=1, model_presets=()))
     result = json.loads(path.read_text())
     scaling = result["metrics"]["datagen_scaling_2w"]
     assert scaling["goal"] == 1.8 and scaling["direction"] == ">="
@@ -62,3 +65,14 @@ def test_datagen_metrics_compare_one_and_two_workers(tmp_path):
     assert rate_1w > 0 and rate_2w > 0
     assert scaling["value"] == pytest.approx(rate_2w / rate_1w)
     assert result["metrics"]["datagen_episodes_per_s"]["value"] == rate_1w
+
+
+def test_model_metric_compares_a_chunk_with_one_backbone_forward(tmp_path):
+    path = tmp_path / "bench.json"
+    bench_main(BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=0, model_presets=("tiny",),
+                           model_reps=2))  # fmt: skip
+    result = json.loads(path.read_text())
+    metric = result["metrics"]["chunk_vs_backbone_tiny"]
+    assert metric["goal"] is None and metric["ok"] and metric["value"] > 1  # a chunk includes the backbone
+    raw = result["model"]["chunk_vs_backbone_tiny"]
+    assert len(raw["backbone_ms"]) == len(raw["chunk_ms"]) == 2 and raw["denoise_steps"] == 10
