@@ -30,7 +30,7 @@ from onevla.errors import ConfigError
 from onevla.model import batch as B
 from onevla.model.action_head import FlowMatchingActionHead
 from onevla.model.backbone import build_vlm
-from onevla.model.config import OneVLAConfig, config_from_dict, config_to_dict
+from onevla.model.config import LossConfig, OneVLAConfig, config_from_dict, config_to_dict
 from onevla.model.processor import OneVLAProcessor, Sample
 from onevla.model.tokenizer import ACTION_START, TEXT_END, TEXT_START
 from onevla.model.vision import MERGE, CNNTower
@@ -91,10 +91,10 @@ class OneVLA(nn.Module):
         return out.last_hidden_state, out.cache
 
     # --- losses -------------------------------------------------------------------------------------------
-    def dim_weights(self, task_is_nav: torch.Tensor) -> torch.Tensor:
+    def dim_weights(self, task_is_nav: torch.Tensor, loss: LossConfig | None = None) -> torch.Tensor:
         """(B,) -> (B, 1, A): the task's dims 1 (navigation STOP `stop_weight`), the other task's dims
         `other_dims_weight` (they are padding: zeros the model should learn to leave alone)."""
-        loss, layout, dim = self.config.loss, self.config.layout, self.config.head.action_dim
+        loss, layout, dim = loss or self.config.loss, self.config.layout, self.config.head.action_dim
         nav = torch.full((dim,), loss.other_dims_weight)
         nav[list(layout.nav_dims)] = 1.0
         nav[layout.stop_dim] = loss.stop_weight
@@ -102,8 +102,13 @@ class OneVLA(nn.Module):
         mani[list(layout.mani_dims)] = 1.0
         return torch.where(task_is_nav[:, None], nav, mani)[:, None, :].to(task_is_nav.device)
 
-    def compute_loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-        cfg = self.config.loss
+    def compute_loss(
+        self, batch: dict, loss: LossConfig | None = None, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """(loss, metrics) of a batch. `loss` overrides the config's weights (a curriculum stage's);
+        `generator` draws the flow noise and times (the trainer seeds it per step, so a step's loss does
+        not depend on how the global batch was split over processes)."""
+        cfg = loss or self.config.loss
         hidden, _ = self.encode(batch)
         metrics: dict[str, float] = {}
         total = hidden.new_zeros(())
@@ -127,12 +132,12 @@ class OneVLA(nn.Module):
             idx = has_action.nonzero().squeeze(1)
             ctx = self.head.prepare(hidden[idx], batch[B.ATTENTION_MASK][idx].bool())
             task_is_nav = batch[B.TASK_IS_NAV][idx]
-            weights = self.dim_weights(task_is_nav).expand(-1, self.config.head.horizon, -1)
+            weights = self.dim_weights(task_is_nav, cfg).expand(-1, self.config.head.horizon, -1)
             if not cfg.supervise_padded_chunk:
                 weights = weights * batch[B.CHUNK_MASK][idx][:, :, None]
             state = batch[B.STATE][idx] if self.config.head.use_state_token else None
             actions = batch[B.ACTIONS][idx]
-            per_sample = self.head.loss(actions, weights, ctx, state, noise_draws=cfg.noise_draws)
+            per_sample = self.head.loss(actions, weights, ctx, state, cfg.noise_draws, generator)
             term = per_sample.mean()
             total = total + cfg.lambda_action * term
             metrics["loss/action"] = float(term.detach())
@@ -141,6 +146,10 @@ class OneVLA(nn.Module):
                     metrics[f"loss/action/{task}"] = float(per_sample[select].mean().detach())
         metrics["loss"] = float(total.detach())
         return total, metrics
+
+    def forward(self, batch: dict, loss: LossConfig | None = None, generator: torch.Generator | None = None):
+        """`compute_loss`, so that DistributedDataParallel (which calls forward) wraps the training verb."""
+        return self.compute_loss(batch, loss, generator)
 
     # --- inference ----------------------------------------------------------------------------------------
     def _noise_generator(self, seed: int | None) -> torch.Generator | None:
@@ -227,13 +236,17 @@ class OneVLA(nn.Module):
         self.processor.save_pretrained(directory)
 
     @classmethod
-    def from_pretrained(cls, directory: str | Path, device: str | torch.device = "cpu") -> "OneVLA":
-        """The model saved in `directory` by `save_pretrained`, on `device`; never touches the network."""
+    def from_pretrained(
+        cls, directory: str | Path, device: str | torch.device = "cpu", weights: str = WEIGHTS_FILE
+    ) -> "OneVLA":
+        """The model saved in `directory` by `save_pretrained`, on `device`; never touches the network.
+        `weights` names another safetensors file of the same parameters in the directory (the trainer's
+        EMA weights, `ema.safetensors`)."""
         from safetensors.torch import load_model
         from transformers import Qwen2_5_VLConfig
 
         directory = Path(directory)
-        for name in (CONFIG_FILE, QWEN_CONFIG_FILE, WEIGHTS_FILE):
+        for name in (CONFIG_FILE, QWEN_CONFIG_FILE, weights):
             if not (directory / name).is_file():
                 raise ConfigError(f"{directory} is not a OneVLA checkpoint: {name} is missing")
         values = json.loads((directory / CONFIG_FILE).read_text())
@@ -243,7 +256,7 @@ class OneVLA(nn.Module):
         processor = OneVLAProcessor.from_pretrained(directory, config)
         qwen_cfg = Qwen2_5_VLConfig.from_json_file(str(directory / QWEN_CONFIG_FILE))
         model = cls(config, processor, qwen_cfg=qwen_cfg)
-        load_model(model, str(directory / WEIGHTS_FILE), device=str(device))
+        load_model(model, str(directory / weights), device=str(device))
         return model.to(device).eval()
 
 

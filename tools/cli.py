@@ -17,10 +17,13 @@ def _commands() -> dict:
     from onevla.tools.data_cmd import DataConfig, data_main
     from onevla.tools.tokenizer_cmd import TokenizerConfig, tokenizer_main
     from onevla.tools.view import ViewConfig, view_main
+    from onevla.train.config import TrainConfig
+    from onevla.train.trainer import train_main
 
     return {
         "generate": (GenerateConfig, generate),
         "data": (DataConfig, data_main),
+        "train": (TrainConfig, train_main),
         "eval": (EvalConfig, evaluate),
         "view": (ViewConfig, view_main),
         "bench": (BenchConfig, bench_main),

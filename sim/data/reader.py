@@ -14,6 +14,7 @@ that pack several episodes (as LeRobot's own writer makes them) read as well as 
 
 import io
 import json
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -203,7 +204,9 @@ class DatasetReader:
     left out).
     """
 
-    def __init__(self, root: Path | str):
+    def __init__(self, root: Path | str, cache_bytes: int = 0):
+        """`cache_bytes`: keep recently read data files in memory up to this size (always the last one), so
+        random access across episodes (training) does not re-read a file per frame."""
         self.root = Path(root)
         self.info = read_info(self.root)
         self.features: dict[str, dict] = self.info["features"]
@@ -213,7 +216,8 @@ class DatasetReader:
         self.stats = self._read_stats()
         self._from = np.array([ep[S.EPISODES_FROM] for ep in self.episodes], dtype=np.int64)
         self._to = np.array([ep[S.EPISODES_TO] for ep in self.episodes], dtype=np.int64)
-        self._cached: tuple[Path, pa.Table] | None = None  # the last data file opened (random access)
+        self._cache: OrderedDict[Path, pa.Table] = OrderedDict()  # data files read, least recent first
+        self._cache_bytes = cache_bytes
         self._actions: dict[int, tuple[np.ndarray, str]] = {}  # episode -> ((T, A) actions, task type)
 
     # --- totals ------------------------------------------------------------------------------------------
@@ -322,9 +326,15 @@ class DatasetReader:
         )
 
     def _table(self, path: Path) -> pa.Table:
-        if self._cached is None or self._cached[0] != path:
-            self._cached = (path, read_parquet(path))
-        return self._cached[1]
+        if path in self._cache:
+            self._cache.move_to_end(path)
+            return self._cache[path]
+        table = self._cache[path] = read_parquet(path)
+        total = sum(t.nbytes for t in self._cache.values())
+        while len(self._cache) > 1 and total > self._cache_bytes:
+            _, dropped = self._cache.popitem(last=False)
+            total -= dropped.nbytes
+        return table
 
     def _episode_rows(self, episode_index: int, table: pa.Table, path: Path) -> pa.Table:
         """The rows of one episode in a data file (contiguous by global index, as v3 packs them)."""

@@ -203,3 +203,24 @@ def test_info_json_counting_more_frames_than_the_episodes_hold_is_a_clear_error(
     info_path.write_text(_json.dumps(info))
     with pytest.raises(DataError, match="lengths sum to"):
         DatasetReader(tmp_path)
+
+
+def test_reader_cache_reads_each_data_file_once_for_random_access(tmp_path, monkeypatch):
+    import onevla.sim.data.reader as reader_module
+
+    write_tiny_dataset(tmp_path / "ds")
+    calls = []
+    real = reader_module.read_parquet
+    monkeypatch.setattr(
+        reader_module, "read_parquet", lambda path, columns=None: calls.append(path) or real(path, columns)
+    )
+    cached = DatasetReader(tmp_path / "ds", cache_bytes=1 << 30)
+    calls.clear()
+    frames = [cached.frame(i) for i in (0, 6, 1, 7, 2, 8)]  # alternating between two episodes' files
+    assert len(calls) == 2
+    uncached = DatasetReader(tmp_path / "ds")
+    calls.clear()
+    again = [uncached.frame(i) for i in (0, 6, 1, 7, 2, 8)]
+    assert len(calls) == 6  # the default keeps only the last file
+    for a, b in zip(frames, again, strict=True):
+        assert a[S.FRAME_INDEX] == b[S.FRAME_INDEX] and np.array_equal(a[S.STATE], b[S.STATE])

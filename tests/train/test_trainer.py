@@ -1,0 +1,200 @@
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+from train_helpers import write_dataset
+
+from onevla.errors import ConfigError
+from onevla.train import checkpoint as ckpt
+from onevla.train.config import TrainConfig, stages
+from onevla.train.trainer import METRICS_FILE, train
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    """A manipulation and a navigation-shaped dataset, 4 episodes of 6 frames each, with VQA rows."""
+    root = tmp_path_factory.mktemp("data")
+    write_dataset(root / "mani", [6] * 4, "mani", seed=0)
+    write_dataset(root / "navi", [6] * 4, "navi", seed=10)
+    return (str(root / "mani"), str(root / "navi"))
+
+
+def _config(datasets, out, **overrides) -> TrainConfig:
+    base = dict(
+        preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, image_size=32,
+        cameras=("third_person", "wrist"), save_every=2, val_every=0, log_every=1, val_episodes=0.25,
+        warmup_steps=1, progress=False, tensorboard=False, threads=1,
+    )  # fmt: skip
+    return TrainConfig(**{**base, **overrides})
+
+
+def _params(run: Path, step: int) -> dict[str, torch.Tensor]:
+    return load_file(run / ckpt.CHECKPOINTS / ckpt.step_dir_name(step) / "model.safetensors")
+
+
+def _train_rows(run: Path) -> list[dict]:
+    rows = [json.loads(line) for line in (run / METRICS_FILE).read_text().splitlines()]
+    return [r for r in rows if "loss" in r]
+
+
+def _assert_same_params(a: dict, b: dict, atol: float = 0.0) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=atol, msg=key)
+
+
+def test_killed_and_resumed_run_equals_a_straight_run(datasets, tmp_path):
+    straight = _config(datasets, tmp_path / "straight")
+    train(straight)
+    broken = _config(datasets, tmp_path / "broken")
+    train(broken, until_step=3)  # killed after step 3: the last checkpoint is step 2
+    assert ckpt.last_checkpoint(tmp_path / "broken").name == ckpt.step_dir_name(2)
+    train(dataclasses.replace(broken, resume=True))
+    _assert_same_params(_params(tmp_path / "straight", 4), _params(tmp_path / "broken", 4))
+    a, b = _train_rows(tmp_path / "straight"), _train_rows(tmp_path / "broken")
+    assert [r["step"] for r in b] == [1, 2, 3, 4]  # step 3 logged before the kill was replaced, not doubled
+    assert [r["loss"] for r in a] == [r["loss"] for r in b]
+    ema_a = load_file(tmp_path / "straight" / ckpt.CHECKPOINTS / ckpt.step_dir_name(4) / ckpt.EMA_FILE)
+    ema_b = load_file(tmp_path / "broken" / ckpt.CHECKPOINTS / ckpt.step_dir_name(4) / ckpt.EMA_FILE)
+    _assert_same_params(ema_a, ema_b)
+
+
+def test_crash_during_save_leaves_the_previous_checkpoint_usable(datasets, tmp_path, monkeypatch):
+    config = _config(datasets, tmp_path / "run")
+    real_save = torch.save
+    calls = []
+
+    def failing_save(obj, path, *args, **kwargs):
+        calls.append(path)
+        if len(calls) == 2:  # the second checkpoint (step 4) dies half-written
+            raise OSError("disk full")
+        return real_save(obj, path, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "save", failing_save)
+    with pytest.raises(OSError, match="disk full"):
+        train(config)
+    monkeypatch.setattr(torch, "save", real_save)
+    run = tmp_path / "run"
+    assert ckpt.last_checkpoint(run).name == ckpt.step_dir_name(2)
+    assert list((run / ckpt.CHECKPOINTS).glob(ckpt.TMP_PREFIX + "*"))  # the partial one is there...
+    train(dataclasses.replace(config, resume=True))  # ...and ignored, then removed
+    assert ckpt.last_checkpoint(run).name == ckpt.step_dir_name(4)
+    assert not list((run / ckpt.CHECKPOINTS).glob(ckpt.TMP_PREFIX + "*"))
+
+
+def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
+    config = _config(datasets, tmp_path / "run", steps=6, batch_size=8, stage_fractions=(1, 1, 1), cot_prob=1.0,
+                     vqa_share=0.5, save_every=0)  # fmt: skip
+    plan = stages(config.resolved())
+    assert [s.steps for s in plan] == [2, 2, 2] and plan[0].mix.navi == 0 and plan[1].mix.navi > 0
+    train(config)
+    rows = _train_rows(tmp_path / "run")
+    assert [r["stage_index"] for r in rows] == [0, 0, 1, 1, 2, 2]
+
+    def seen(term: str, stage: int) -> bool:
+        return any(term in r for r in rows if r["stage_index"] == stage)
+
+    assert not seen("loss/action/navi", 0) and seen("loss/action/navi", 1) and seen("loss/action/navi", 2)
+    assert not seen("loss/text", 0) and not seen("loss/text", 1) and seen("loss/text", 2)  # CoT in stage 3
+    assert all(seen("loss/vlm", i) for i in range(3)) and seen("loss/action/mani", 0)  # VQA throughout
+
+
+def test_single_stage_and_single_task_ablations(datasets):
+    base = _config(datasets, "unused", steps=10)
+    single = stages(dataclasses.replace(base, single_stage=True).resolved())
+    assert len(single) == 1 and single[0].steps == 10 and single[0].mix.navi > 0 and single[0].cot_prob > 0
+    mani_only = stages(dataclasses.replace(base, tasks="mani").resolved())
+    assert all(s.mix.navi == 0 for s in mani_only) and sum(s.steps for s in mani_only) == 10
+    both = stages(base.resolved())
+    assert both[1].mix.navi / (both[1].mix.navi + both[1].mix.mani) == pytest.approx(0.6)  # 6:4
+
+
+@pytest.mark.parametrize("tower", ["cnn", "qwen_vit"])
+def test_learning_rate_groups_hold_the_configured_rates(tower):
+    from onevla.model.config import make_config
+    from onevla.model.modeling import OneVLA
+    from onevla.train.optim import make_optimizer, module_groups
+
+    model = OneVLA(
+        make_config("tiny", vision={"tower": tower, "history_image_size": 56 if tower == "qwen_vit" else 48})
+    )
+    names = {g: {n for n, _ in named} for g, named in module_groups(model).items()}
+    merger, vision = (
+        ("cnn.proj.", "cnn.convs.") if tower == "cnn" else ("vlm.model.visual.merger.", "vlm.model.visual.")
+    )
+    assert all(n.startswith("head.") for n in names["head"]) and names["head"]
+    assert all(n.startswith(merger) for n in names["merger"]) and names["merger"]
+    assert all(n.startswith(vision) and not n.startswith(merger) for n in names["vision"]) and names["vision"]
+    assert "vlm.model.language_model.embed_tokens.weight" in names["language_model"]
+    rates = {"language_model": 1e-4, "merger": 2e-4, "vision": 3e-4, "head": 4e-4}
+    optimizer = make_optimizer(model, rates, weight_decay=0.05)
+    grouped = [p for g in optimizer.param_groups for p in g["params"]]
+    assert len(grouped) == len(set(map(id, grouped))) == len(list(model.parameters()))  # each exactly once
+    for group in optimizer.param_groups:
+        assert group["lr"] == rates[group["name"]]
+        decays = {p.ndim >= 2 for p in group["params"]}
+        assert decays == {group["weight_decay"] > 0}  # biases and norms take no weight decay
+
+
+def test_resume_without_a_checkpoint_or_with_another_batch_size_is_refused(datasets, tmp_path):
+    with pytest.raises(ConfigError, match="no complete checkpoint"):
+        train(_config(datasets, tmp_path / "empty", resume=True))
+    config = _config(datasets, tmp_path / "run", steps=2)
+    train(config)
+    with pytest.raises(ConfigError, match="batch_size 4 -> 8"):
+        train(dataclasses.replace(config, batch_size=8, resume=True))
+    with pytest.raises(ConfigError, match="already holds a run"):
+        train(config)
+
+
+def test_checkpoint_state_loads_without_unpickling(datasets, tmp_path):
+    config = _config(datasets, tmp_path / "run", steps=2)
+    train(config)
+    last = ckpt.last_checkpoint(tmp_path / "run")
+    state = torch.load(last / ckpt.TRAINER_STATE, weights_only=True)  # raises on any pickled object
+    assert {"optimizer", "scheduler"} <= set(state)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--preset", "huge"], "tiny, small, paper"),
+        (["--tasks", "all"], "both, navi, mani"),
+        (["--steps", "-3"], "steps must be positive"),
+        (["--preset", "paper"], "backbone-path"),
+    ],
+)
+def test_invalid_train_configs_fail_at_parse_time_listing_valid_choices(args, match, capsys):
+    from onevla.tools.cli import main
+
+    with pytest.raises(SystemExit):  # tyro prints the config's error and exits before anything runs
+        main(["train", "--data", "x", *args])
+    assert match in " ".join(capsys.readouterr().err.split())
+
+
+def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datasets, tmp_path):
+    """torchrun with 2 processes (one thread each) against 1 process accumulating 2 micro-batches: the
+    same global batches, so the same parameters (up to the order of the gradient sums)."""
+    one = _config(datasets, tmp_path / "one", steps=2, grad_accum=2, save_every=0)
+    train(one)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+           "-m", "onevla.tools.cli", "train", "--preset", "tiny", "--data", *datasets, "--out",
+           str(tmp_path / "two"), "--steps", "2", "--batch-size", "4", "--image-size", "32", "--cameras",
+           "third_person", "wrist", "--save-every", "0", "--val-every", "0", "--log-every", "1",
+           "--val-episodes", "0.25", "--warmup-steps", "1", "--no-progress", "--no-tensorboard",
+           "--threads", "1"]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    digests = [json.loads(line) for line in out.stdout.splitlines() if line.startswith('{"rank"')]
+    assert sorted(d["rank"] for d in digests) == [0, 1]
+    assert digests[0]["param_digest"] == digests[1]["param_digest"]  # identical on both ranks
+    _assert_same_params(_params(tmp_path / "one", 2), _params(tmp_path / "two", 2), atol=1e-6)

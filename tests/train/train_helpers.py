@@ -1,0 +1,39 @@
+"""Helpers for the training tests: small manipulation and navigation-shaped datasets written with the
+project's own writer (through tests/data/tiny_dataset.py), and a tiny two-camera model config."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "data"))  # tiny_dataset lives beside the dataset tests
+
+from tiny_dataset import TINY_SPEC, episode_meta, random_frames, vqa_rows
+
+from onevla.model.config import make_config
+from onevla.sim import contracts as C
+from onevla.sim.data import schema as S
+from onevla.sim.data.writer import DatasetWriter, encode_episode
+
+CAMERAS = (C.CAM_THIRD_PERSON, C.CAM_WRIST)
+TEST_HEAD = {"hidden_size": 64, "num_layers": 2, "num_heads": 4}  # small head: quick processor/model tests
+
+
+def tiny_config(**overrides):
+    """The tiny preset with both tiny-dataset cameras at 112 px (the 28 px images are resized)."""
+    defaults = {"cameras": CAMERAS, "vision": {"image_size": 112}, "head": TEST_HEAD}
+    return make_config("tiny", **{**defaults, **overrides})
+
+
+def write_dataset(root, lengths, task_type: str, seed: int = 0, empty_cot_every: int = 0) -> list[list[dict]]:
+    """A dataset of episodes of `lengths` frames, all of `task_type`, episode i from seed `seed + i`, with
+    VQA rows on every other frame. `empty_cot_every` > 0 blanks the chain of thought of every n-th frame.
+    Returns the frames written, one list per episode."""
+    writer = DatasetWriter(root, TINY_SPEC)
+    written = []
+    for i, length in enumerate(lengths):
+        frames = random_frames(length, seed=seed + i, task_type=task_type)
+        for t, frame in enumerate(frames):
+            if empty_cot_every and t % empty_cot_every == 0:
+                frame[S.COT] = ""
+        writer.write_episode(encode_episode(TINY_SPEC, frames), episode_meta(seed + i), vqa_rows(length))
+        written.append(frames)
+    return written

@@ -1,0 +1,175 @@
+"""Training configuration: one frozen dataclass for a run, named training presets, and the curriculum.
+
+The paper's three stages (DESIGN.md 3.7) are data, built by `stages(config)`:
+1. manipulation + VQA (L_action on manipulation samples, L_vlm on VQA answers);
+2. + navigation (task sampling navigation:manipulation = `nav_share` : 1 - `nav_share`, 6:4 by default);
+3. + chain-of-thought (embodied samples carry their CoT with probability `cot_prob`; L_text).
+VQA is mixed into every stage at `vqa_share` of the samples. `single_stage` trains the same total steps on
+the last stage's mix from the start (the paper's ablation); `tasks` restricts the embodied tasks (the
+single-task ablation; `mani` is also what a run on manipulation data alone needs).
+
+Learning rates per module (language model, vision-language merger, vision tower, action head): the paper's
+fine-tuning rates for the pretrained `paper` preset; rates that train from random init for `tiny`/`small`
+(DESIGN.md 3.7: a randomly initialised tower is never frozen). `TRAIN_PRESETS` holds them, with the rest of
+each preset's recipe (batch, steps, warm-up, EMA, noise draws); any field can be overridden on the command
+line, and the resolved config is saved as `RUN/train_config.json`.
+"""
+
+import dataclasses
+from dataclasses import dataclass
+
+from onevla.errors import ConfigError
+from onevla.train.data import Mix
+
+PRESETS = ("tiny", "small", "paper")
+TASK_CHOICES = ("both", "navi", "mani")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Fields left at None take the preset's value (TRAIN_PRESETS)."""
+
+    preset: str = "tiny"  # model and recipe preset: tiny | small | paper
+    data: tuple[str, ...] = ()  # dataset roots (LeRobot v3, written by `onevla generate`)
+    out: str = "runs/train"  # run directory: checkpoints, metrics.jsonl, tb/, train_config.json
+    steps: int | None = None  # total optimiser steps over all stages
+    resume: bool = False  # continue the run in `out` from its last complete checkpoint
+    single_stage: bool = False  # all steps on the final stage's mix (the paper's ablation)
+    tasks: str = "both"  # both | navi | mani: which embodied tasks train (the single-task ablation)
+    batch_size: int | None = None  # global batch (all ranks and accumulation steps together)
+    grad_accum: int = 1  # micro-batches per rank per step
+    lr_language_model: float | None = None  # AdamW rate of the Qwen2.5-VL language model (and tied lm_head)
+    lr_merger: float | None = None  # the vision-language merger (Qwen's patch merger; the CNN's projection)
+    lr_vision: float | None = None  # the vision tower (ViT blocks or the CNN's convolutions)
+    lr_head: float | None = None  # the flow-matching action head
+    weight_decay: float = 0.01  # AdamW decoupled weight decay (not on biases and norms)
+    warmup_steps: int | None = None  # linear warm-up, then cosine decay to min_lr_ratio * rate
+    min_lr_ratio: float = 0.1  # the cosine's floor as a fraction of each group's rate
+    grad_clip: float = 1.0  # max global grad norm (0: off)
+    ema_decay: float | None = None  # EMA of the weights, saved beside the raw ones (0: off)
+    noise_draws: int | None = None  # flow-noise draws per sample per step
+    nav_share: float = 0.6  # navigation's share of embodied samples when both tasks train (6:4)
+    vqa_share: float = 0.1  # VQA's share of all samples in every stage (0: none)
+    cot_prob: float = 0.5  # stage 3: probability an embodied sample carries its chain of thought
+    stage_fractions: tuple[float, float, float] = (0.4, 0.3, 0.3)  # share of steps of stages 1, 2, 3
+    augment_px: int = 4  # +-px random shift of every training image (DESIGN.md 3.6a); 0: off
+    val_episodes: float = 0.05  # held-out share of each dataset's episodes (at least one each)
+    val_every: int | None = None  # validate every K steps (and at the end); 0: only at the end
+    val_batches: int = 2  # validation batches of batch_size samples per kind
+    save_every: int | None = None  # checkpoint every K steps (and at the end)
+    log_every: int = 10  # metrics.jsonl / TensorBoard every K steps
+    seed: int = 0  # data order, augmentation, flow noise and init all follow from it
+    cameras: tuple[str, ...] = ()  # model cameras (empty: the preset's)
+    image_size: int | None = None  # [px] model image size (None: the preset's); data is resized to it
+    horizon: int | None = None  # action chunk T (None: the preset's)
+    backbone_path: str = ""  # the paper preset: local Qwen2.5-VL-3B-Instruct directory
+    device: str = "auto"  # auto (cuda if available) | cpu | cuda
+    threads: int = 0  # torch threads per process (0: torch's default)
+    bf16: bool = True  # bf16 autocast on CUDA (ignored on a CPU)
+    progress: bool = True  # progress bar with loss, samples/s and ETA
+    tensorboard: bool = True  # TensorBoard scalars in out/tb
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ConfigError(f"preset must be one of {', '.join(PRESETS)}; got {self.preset!r}")
+        if self.tasks not in TASK_CHOICES:
+            raise ConfigError(f"tasks must be one of {', '.join(TASK_CHOICES)}; got {self.tasks!r}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"device must be one of {', '.join(DEVICES)}; got {self.device!r}")
+        for name in ("steps", "batch_size", "noise_draws", "horizon", "image_size"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise ConfigError(f"{name} must be positive; got {value}")
+        for name in ("grad_accum", "log_every", "val_batches"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name} must be positive; got {getattr(self, name)}")
+        for name in ("lr_language_model", "lr_merger", "lr_vision", "lr_head", "warmup_steps", "ema_decay",
+                     "val_every", "save_every"):  # fmt: skip
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise ConfigError(f"{name} must be >= 0; got {value}")
+        for name in ("nav_share", "vqa_share", "cot_prob", "min_lr_ratio"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"{name} must be in [0, 1]; got {getattr(self, name)}")
+        if self.vqa_share == 1:
+            raise ConfigError("vqa_share must be below 1: some samples must train actions")
+        if self.ema_decay is not None and self.ema_decay >= 1:
+            raise ConfigError(f"ema_decay must be in [0, 1); got {self.ema_decay}")
+        if len(self.stage_fractions) != 3 or min(self.stage_fractions) < 0 or sum(self.stage_fractions) <= 0:
+            raise ConfigError(f"stage_fractions must be 3 non-negative shares; got {self.stage_fractions}")
+        if self.grad_clip < 0 or self.weight_decay < 0 or self.augment_px < 0 or self.threads < 0:
+            raise ConfigError("grad_clip, weight_decay, augment_px and threads must be >= 0")
+        if not 0 < self.val_episodes < 1:
+            raise ConfigError(f"val_episodes must be a share in (0, 1); got {self.val_episodes}")
+        if self.preset == "paper" and not self.backbone_path:
+            raise ConfigError(
+                "the paper preset needs --backbone-path, a local Qwen2.5-VL-3B-Instruct directory"
+            )
+
+    def resolved(self) -> "TrainConfig":
+        """The config with every None replaced by its preset's value."""
+        preset = TRAIN_PRESETS[self.preset]
+        filled = {k: preset[k] for k, v in dataclasses.asdict(self).items() if v is None and k in preset}
+        return dataclasses.replace(self, **filled)
+
+
+# The recipe of each preset. tiny/small: from random init (DESIGN.md 3.6a's prototype recipe: batch 32 with
+# 4 noise draws, 100 warm-up steps, EMA, grad clip 1); the backbone trains at a lower rate than the head
+# (at the head's rate the random-init language model's features move faster than the head can follow).
+# paper: the OneVLA paper's fine-tuning rates for a pretrained backbone.
+TRAIN_PRESETS: dict[str, dict] = {
+    "tiny": dict(steps=3000, batch_size=32, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
+                 lr_head=1e-3, warmup_steps=100, ema_decay=0.999, noise_draws=4, val_every=500,
+                 save_every=500),
+    "small": dict(steps=10000, batch_size=64, lr_language_model=3e-4, lr_merger=6e-4, lr_vision=6e-4,
+                  lr_head=6e-4, warmup_steps=300, ema_decay=0.999, noise_draws=4, val_every=1000,
+                  save_every=1000),
+    "paper": dict(steps=30000, batch_size=256, lr_language_model=4e-5, lr_merger=1e-5, lr_vision=1e-5,
+                  lr_head=1e-4, warmup_steps=1000, ema_decay=0.9999, noise_draws=4, val_every=2000,
+                  save_every=2000),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One curriculum stage: its steps, its sampling mix, whether CoT rides along, and its loss weights."""
+
+    name: str
+    steps: int  # optimiser steps of this stage
+    mix: Mix  # sampling weights per kind
+    cot_prob: float  # probability an embodied sample carries its chain of thought
+    lambda_text: float  # weight of L_text (0 when no CoT is shown)
+    lambda_vlm: float  # weight of L_vlm
+
+
+def stages(config: TrainConfig, lambda_text: float = 0.1, lambda_vlm: float = 0.1) -> list[Stage]:
+    """The curriculum of a resolved config: three stages (or one with `single_stage`), steps summing to
+    `config.steps`. Stage 2 adds navigation and stage 3 chain-of-thought; with `tasks=mani` stage 2 has the
+    first stage's mix (there is nothing to add), with `tasks=navi` stage 1 trains navigation + VQA."""
+    total = config.steps
+    nav = {"both": config.nav_share, "navi": 1.0, "mani": 0.0}[config.tasks]
+    embodied = 1 - config.vqa_share
+    first_nav = 1.0 if config.tasks == "navi" else 0.0
+    mix1 = Mix(mani=embodied * (1 - first_nav), navi=embodied * first_nav, vqa=config.vqa_share)
+    mix2 = Mix(mani=embodied * (1 - nav), navi=embodied * nav, vqa=config.vqa_share)
+    if config.single_stage:
+        return [Stage("single", total, mix2, config.cot_prob, lambda_text, lambda_vlm)]
+    shares = [f / sum(config.stage_fractions) for f in config.stage_fractions]
+    steps = [round(total * s) for s in shares[:2]]
+    steps.append(total - sum(steps))
+    return [
+        Stage("1-mani+vqa", steps[0], mix1, 0.0, 0.0, lambda_vlm),
+        Stage("2-+navi", steps[1], mix2, 0.0, 0.0, lambda_vlm),
+        Stage("3-+cot", steps[2], mix2, config.cot_prob, lambda_text, lambda_vlm),
+    ]
+
+
+def stage_at(plan: list[Stage], step: int) -> tuple[int, Stage]:
+    """(index, stage) that trains optimiser step `step` (0-based)."""
+    end = 0
+    for i, stage in enumerate(plan):
+        end += stage.steps
+        if step < end:
+            return i, stage
+    return len(plan) - 1, plan[-1]

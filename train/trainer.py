@@ -1,0 +1,308 @@
+"""`onevla train`: the training loop, read top to bottom.
+
+One optimiser step = one global batch (`batch_size` samples drawn by `train.data.global_batch` from the
+stage's mix: the same list whatever the number of processes) split into `world_size * grad_accum`
+micro-batches; this process computes its `grad_accum` of them, DDP averages the gradients. Flow noise is
+drawn per (seed, step, micro-batch), so a 2-process run equals a 1-process run with twice the accumulation.
+
+Resume is exact: the model, EMA, optimiser, scheduler and data-order state come from the last complete
+checkpoint, and everything else random is a function of (seed, step). A killed run resumed with `--resume`
+continues the same losses; metrics.jsonl lines past the checkpoint (logged before the kill) are dropped.
+
+Processes: under `torchrun`, each rank trains on its share; only rank 0 writes (checkpoints, logs,
+TensorBoard) and validates. gloo on a CPU, NCCL on GPUs.
+"""
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from onevla.errors import ConfigError
+from onevla.train import checkpoint as ckpt
+from onevla.train.config import TrainConfig, stage_at, stages
+from onevla.train.data import OrderState, TrainData, draw_kinds, global_batch, shard
+from onevla.train.optim import EMA, GROUPS, make_optimizer, warmup_cosine
+from onevla.train.validation import validate
+
+CONFIG_FILE = "train_config.json"
+METRICS_FILE = "metrics.jsonl"
+DATA_FILE = "data.json"
+TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/action/mani", "loss/action/navi")
+# Fields a resume may change; any other difference from the saved config is refused.
+RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device"}
+
+
+def model_config(config: TrainConfig):
+    """The OneVLA config of a resolved training config (its preset plus the overridden fields)."""
+    from onevla.model.config import make_config
+
+    overrides: dict = {"loss": {"noise_draws": config.noise_draws}}
+    if config.cameras:
+        overrides["cameras"] = config.cameras
+    if config.image_size:
+        overrides["vision"] = {"image_size": config.image_size}
+    if config.horizon:
+        overrides["head"] = {"horizon": config.horizon}
+    if config.preset == "paper":
+        overrides["backbone"] = {"path": config.backbone_path}
+    return make_config(config.preset, **overrides)
+
+
+def _step_seed(seed: int, step: int, micro: int) -> int:
+    return int(np.random.SeedSequence([seed, step, micro, 7]).generate_state(1)[0])
+
+
+class _Distributed:
+    """Rank, world size and the collective calls; a single process without torchrun."""
+
+    def __init__(self, device: torch.device):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        if self.world > 1 and not torch.distributed.is_initialized():
+            torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def mean_metrics(self, sums: torch.Tensor) -> torch.Tensor:
+        if self.world > 1:
+            torch.distributed.all_reduce(sums)
+        return sums
+
+    def close(self) -> None:
+        if self.world > 1 and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+
+
+def _device(config: TrainConfig) -> torch.device:
+    if config.device == "cuda" or (config.device == "auto" and torch.cuda.is_available()):
+        if not torch.cuda.is_available():
+            raise ConfigError("device=cuda but torch sees no CUDA device; use --device cpu")
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device("cpu")
+
+
+def _check_resume(run: Path, config: TrainConfig, state: dict, world: int) -> None:
+    saved = state["config"]
+    now = dataclasses.asdict(config)
+    changed = [
+        k for k in now if k not in RESUMABLE_CHANGES and json.dumps(now[k]) != json.dumps(saved.get(k))
+    ]
+    if changed:
+        diffs = ", ".join(f"{k} {saved.get(k)!r} -> {now[k]!r}" for k in changed)
+        raise ConfigError(
+            f"--resume of {run} with a different config: {diffs}; resume with the run's own settings "
+            "(train_config.json) or start a new --out"
+        )
+    if state["world_size"] != world:
+        print(f"note: resuming on {world} processes (saved on {state['world_size']}); the data order and the "
+              "per-step results do not depend on the process count", file=sys.stderr)  # fmt: skip
+
+
+def train(config: TrainConfig, until_step: int | None = None) -> dict:
+    """Train as configured. `until_step` stops after that many steps as if the process were killed there
+    (tests use it to check resume). Returns a summary (last step, last logged metrics, run dir)."""
+    from onevla.model.modeling import OneVLA
+    from onevla.model.normalizer import Normalizer
+    from onevla.model.processor import OneVLAProcessor
+
+    config = config.resolved()
+    if not config.data:
+        raise ConfigError(
+            "no training data: give --data DIR [DIR ...] (datasets written by `onevla generate`)"
+        )
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    device = _device(config)
+    dist = _Distributed(device)
+    run = Path(config.out)
+    if config.batch_size % (dist.world * config.grad_accum):
+        raise ConfigError(f"batch_size {config.batch_size} must split evenly over {dist.world} processes x "
+                          f"grad_accum {config.grad_accum}")  # fmt: skip
+    micro_total = dist.world * config.grad_accum
+
+    # --- data, model, optimiser ---------------------------------------------------------------------
+    mconfig = model_config(config)
+    data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed)
+    plan = stages(config)
+    available = {k: data.size("train", k) for k in ("mani", "navi", "vqa")}
+    for stage in plan:  # a stage that asks for a kind the data lacks fails now, not hours in
+        draw_kinds(config.seed, 0, 1, stage.mix, available)
+    last = ckpt.last_checkpoint(run) if config.resume else None
+    if config.resume and last is None:
+        raise ConfigError(f"--resume: {run} has no complete checkpoint to resume from")
+    if not config.resume and last is None and ckpt.last_checkpoint(run) is not None:
+        raise ConfigError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+    if last is not None:
+        state, trainer_state = ckpt.load_train_state(last)
+        _check_resume(run, config, state, dist.world)
+        model = OneVLA.from_pretrained(last, device=device)
+    else:
+        layout = mconfig.layout
+        normalizer = Normalizer.from_stats(data.normalizer_stats(), layout.delta_dims, layout.nav_dims,
+                                           layout.mani_dims)  # fmt: skip
+        torch.manual_seed(config.seed)
+        model = OneVLA(mconfig, OneVLAProcessor(mconfig, normalizer)).to(device)
+        state, trainer_state = None, None
+    model.train()
+    rates = {g: getattr(config, f"lr_{g}") for g in GROUPS}
+    optimizer = make_optimizer(model, rates, config.weight_decay)
+    schedule = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, warmup_cosine(config.warmup_steps, config.steps, config.min_lr_ratio)
+    )
+    ema = EMA(model, config.ema_decay) if config.ema_decay else None
+    order = OrderState(config.seed, available)
+    start = 0
+    if state is not None:
+        optimizer.load_state_dict(trainer_state["optimizer"])
+        schedule.load_state_dict(trainer_state["scheduler"])
+        order.load_state_dict(state["order"])
+        if ema is not None:
+            from safetensors.torch import load_model
+
+            load_model(ema.model, str(last / ckpt.EMA_FILE), device=str(device))
+        start = state["step"]
+    net = model
+    if dist.world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+
+    # --- run directory and logs (rank 0) ---------------------------------------------------------------
+    log = _Log(run, config, start) if dist.main else None
+    if dist.main:
+        ckpt.remove_partial(run)
+        (run / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=1))
+        (run / DATA_FILE).write_text(json.dumps(data.describe(), indent=1))
+    autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" and config.bf16
+                else nullcontext())  # fmt: skip
+    end = config.steps if until_step is None else min(config.steps, until_step)
+    bar = _progress(config, start, dist.main)
+    summary: dict = {"run": str(run), "step": start}
+
+    def save(step: int) -> None:
+        if not dist.main:
+            return
+        train_state = {"step": step, "order": order.state_dict(), "world_size": dist.world,
+                       "batch_size": config.batch_size, "config": dataclasses.asdict(config)}  # fmt: skip
+        ckpt.save_checkpoint(run, step, model, ema, optimizer, schedule, train_state)
+
+    # --- the loop --------------------------------------------------------------------------------------
+    for step in range(start, end):
+        t0 = time.perf_counter()
+        stage_index, stage = stage_at(plan, step)
+        loss_cfg = dataclasses.replace(
+            mconfig.loss, lambda_text=stage.lambda_text, lambda_vlm=stage.lambda_vlm
+        )
+        samples = global_batch(data, order, config.seed, step, config.batch_size, stage.mix, stage.cot_prob,
+                               config.augment_px)  # fmt: skip
+        sums = torch.zeros(2 * len(TERMS), dtype=torch.float64)
+        for a in range(config.grad_accum):
+            index = dist.rank * config.grad_accum + a  # this micro-batch's place in the global batch
+            micro = shard(samples, index, micro_total)
+            batch = {k: v.to(device) for k, v in model.processor(micro).items()}
+            generator = torch.Generator(device=device).manual_seed(_step_seed(config.seed, step, index))
+            sync = net.no_sync() if dist.world > 1 and a < config.grad_accum - 1 else nullcontext()
+            with sync, autocast:
+                loss, metrics = net(batch, loss_cfg, generator)
+                (loss / config.grad_accum).backward()
+            for i, term in enumerate(TERMS):
+                if term in metrics:
+                    sums[2 * i] += metrics[term]
+                    sums[2 * i + 1] += 1
+        if config.grad_clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        schedule.step()
+        if ema is not None:
+            ema.update(model, step)
+        sums = dist.mean_metrics(sums)
+        done = step + 1
+        values = {t: float(sums[2 * i] / sums[2 * i + 1]) for i, t in enumerate(TERMS) if sums[2 * i + 1] > 0}
+        rate = config.batch_size / (time.perf_counter() - t0)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{values['loss']:.4f}", samples_s=f"{rate:.1f}", stage=stage.name)
+        if log is not None and (done % config.log_every == 0 or done == config.steps):
+            lrs = {f"lr/{g['name']}": g["lr"] for g in optimizer.param_groups}
+            log.write({"step": done, "stage": stage.name, "stage_index": stage_index, **values, **lrs,
+                       "samples_per_s": rate})  # fmt: skip
+        val_due = config.val_every and done % config.val_every == 0
+        if dist.main and (val_due or done == config.steps):
+            val = validate(ema.model if ema is not None else model, data, config.batch_size,
+                           config.val_batches, device)  # fmt: skip
+            model.train()
+            if val:
+                log.write({"step": done, "stage": stage.name, **val})
+        if (config.save_every and done % config.save_every == 0) or done == config.steps:
+            save(done)
+        summary = {"run": str(run), "step": done, "metrics": values, "stage": stage.name}
+    summary = {"rank": dist.rank, "param_digest": parameter_digest(model), **summary}
+    if bar is not None:
+        bar.close()
+    if log is not None:
+        log.close()
+    dist.close()
+    return summary
+
+
+def parameter_digest(model) -> str:
+    """A hash of every parameter's bytes: equal on all ranks of a DDP run, else a bug."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name, p in model.named_parameters():
+        h.update(name.encode())
+        h.update(p.detach().float().cpu().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def _progress(config: TrainConfig, start: int, main: bool):
+    if not (config.progress and main):
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=config.steps, initial=start, desc="train", unit="step", dynamic_ncols=True)
+
+
+class _Log:
+    """RUN/metrics.jsonl (one JSON object per logged step) and TensorBoard scalars; rank 0 only."""
+
+    def __init__(self, run: Path, config: TrainConfig, start: int):
+        run.mkdir(parents=True, exist_ok=True)
+        self.path = run / METRICS_FILE
+        if self.path.exists():  # drop what a killed run logged past its last checkpoint
+            lines = self.path.read_text().splitlines()
+            kept = [line for line in lines if line and json.loads(line)["step"] <= start]
+            self.path.write_text("".join(line + "\n" for line in kept))
+        self.file = self.path.open("a")
+        self.tb = None
+        if config.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(run / "tb"), purge_step=start + 1 if start else None)
+
+    def write(self, record: dict) -> None:
+        self.file.write(json.dumps(record) + "\n")
+        self.file.flush()
+        if self.tb is not None:
+            for key, value in record.items():
+                if isinstance(value, int | float) and key not in ("step", "stage_index"):
+                    self.tb.add_scalar(key, value, record["step"])
+
+    def close(self) -> None:
+        self.file.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+def train_main(config: TrainConfig) -> None:
+    """Train, then print the summary as one JSON line (one per process under torchrun)."""
+    print(json.dumps(train(config)), flush=True)
