@@ -91,8 +91,8 @@ def test_crash_during_save_leaves_the_previous_checkpoint_usable(datasets, tmp_p
 
 
 def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
-    config = _config(datasets, tmp_path / "run", steps=6, batch_size=8, stage_fractions=(1, 1, 1), cot_prob=1.0,
-                     vqa_share=0.5, save_every=0)  # fmt: skip
+    shares = dict(stage_fractions=(1, 1, 1), cot_prob=1.0, vqa_share=0.5)
+    config = _config(datasets, tmp_path / "run", steps=6, batch_size=8, save_every=0, **shares)
     plan = stages(config.resolved())
     assert [s.steps for s in plan] == [2, 2, 2] and plan[0].mix.navi == 0 and plan[1].mix.navi > 0
     train(config)
