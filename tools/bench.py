@@ -53,6 +53,7 @@ class BenchConfig:
     datagen_episodes: int = 4  # episodes per task recorded with 1 and then 2 workers (0: skip datagen)
     model_presets: tuple[str, ...] = ("small", "tiny")  # chunk_vs_backbone per preset (empty: skip)
     model_reps: int = 10  # timed backbone / chunk pairs per preset
+    train_steps: int = 15  # steps of the 1- and 2-process tiny training runs (0: skip training metrics)
 
     def __post_init__(self):
         from onevla.sim.bridge_env import BridgeEnvConfig
@@ -69,6 +70,8 @@ class BenchConfig:
         for preset in self.model_presets:
             if preset not in scratch:
                 raise ConfigError(f"BenchConfig.model_presets: {preset!r} is not one of {', '.join(scratch)}")
+        if self.train_steps < 0 or 0 < self.train_steps <= 3:
+            raise ConfigError(f"BenchConfig.train_steps must be 0 (skip) or above 3; got {self.train_steps}")
         if self.model_reps < 1:
             raise ConfigError(f"BenchConfig.model_reps must be at least 1; got {self.model_reps}")
         if self.json is not None and not self.json.strip():
@@ -281,6 +284,12 @@ def run_bench(config: BenchConfig) -> dict:
 
         model_part, model = model_metrics(config.model_presets, config.model_reps)
         metrics.update(model_part)
+    training = {}
+    if config.train_steps:
+        from onevla.tools.bench_train import train_metrics
+
+        train_part, training = train_metrics(config.train_steps)
+        metrics.update(train_part)
     counts = {
         "steps_per_block": config.steps,
         "renders_per_block": RENDER_REPS * len(base.config.cameras),
@@ -291,6 +300,7 @@ def run_bench(config: BenchConfig) -> dict:
         "blocks": {**blocks, **counts},
         "datagen": datagen,
         "model": model,
+        "train": training,
         "config": asdict(config),
         "versions": _versions(),
     }

@@ -13,10 +13,12 @@ EXPECTED_GOALS = {"env_step_overhead": 1.05, "render_overhead": 1.1, "ik_ms": 0.
 
 def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, capsys):
     path = tmp_path / "out" / "bench.json"  # the parent folder does not exist yet
-    bench_main(BenchConfig(steps=5, blocks=2, json=str(path), datagen_episodes=0, model_presets=()))
+    bench_main(
+        BenchConfig(steps=5, blocks=2, json=str(path), datagen_episodes=0, model_presets=(), train_steps=0)
+    )
 
     result = json.loads(path.read_text())
-    assert set(result) == {"metrics", "blocks", "datagen", "model", "config", "versions"}
+    assert set(result) == {"metrics", "blocks", "datagen", "model", "train", "config", "versions"}
     assert set(result["metrics"]) == set(EXPECTED_GOALS) == set(GOALS)
     for name, metric in result["metrics"].items():
         assert math.isfinite(metric["value"]) and metric["value"] > 0, name
@@ -46,6 +48,7 @@ def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, caps
         {"model_presets": ("paper",)},
         {"model_presets": ("huge",)},
         {"model_reps": 0},
+        {"train_steps": 2},
     ],
     ids=lambda f: "-".join(f"{k}={v}" for k, v in f.items()),
 )
@@ -56,7 +59,9 @@ def test_invalid_bench_config_raises_config_error(field):
 
 def test_datagen_metrics_compare_one_and_two_workers(tmp_path):
     path = tmp_path / "bench.json"
-    bench_main(BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=1, model_presets=()))
+    bench_main(
+        BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=1, model_presets=(), train_steps=0)
+    )
     result = json.loads(path.read_text())
     scaling = result["metrics"]["datagen_scaling_2w"]
     assert scaling["goal"] == 1.8 and scaling["direction"] == ">="
@@ -70,9 +75,21 @@ def test_datagen_metrics_compare_one_and_two_workers(tmp_path):
 def test_model_metric_compares_a_chunk_with_one_backbone_forward(tmp_path):
     path = tmp_path / "bench.json"
     bench_main(BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=0, model_presets=("tiny",),
-                           model_reps=2))  # fmt: skip
+                           model_reps=2, train_steps=0))  # fmt: skip
     result = json.loads(path.read_text())
     metric = result["metrics"]["chunk_vs_backbone_tiny"]
     assert metric["goal"] is None and metric["ok"] and metric["value"] > 1  # a chunk includes the backbone
     raw = result["model"]["chunk_vs_backbone_tiny"]
     assert len(raw["backbone_ms"]) == len(raw["chunk_ms"]) == 2 and raw["denoise_steps"] == 10
+
+
+@pytest.mark.slow
+def test_training_metrics_compare_one_and_two_processes(tmp_path):
+    """Slow (two torchrun launches); the DDP equivalence itself is covered by tests/train/test_trainer.py."""
+    path = tmp_path / "bench.json"
+    bench_main(
+        BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=0, model_presets=(), train_steps=5)
+    )
+    result = json.loads(path.read_text())
+    assert result["metrics"]["train_samples_per_s"]["value"] > 0
+    assert result["metrics"]["ddp_scaling_2p"]["goal"] == 1.6
