@@ -5,15 +5,14 @@ import json
 import subprocess
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
-import gymnasium as gym
-
 from onevla.errors import ConfigError
-from onevla.eval.policies import POLICIES, make_policy
+from onevla.eval.checkpoint_policy import PolicyConfig, describe_checkpoint
+from onevla.eval.parallel import Item, Setup, run_items
+from onevla.eval.policies import CHECKPOINT_FORMS, POLICIES, is_valid_policy
 from onevla.eval.report import EpisodeLog, summarize, write_summary
-from onevla.eval.rollout import run_episode
 from onevla.sim import contracts as C
 from onevla.sim.layouts import N_BENCHMARK
 from onevla.sim.suites import get_suite
@@ -23,7 +22,9 @@ from onevla.sim.suites import get_suite
 class EvalConfig:
     """Closed-loop evaluation of policies on a suite: what to evaluate and where to write the report."""
 
-    policy: tuple[str, ...] = ("expert",)  # policies to roll out; the first is the one under evaluation
+    # Policies to roll out; the first is the one under evaluation. Built-ins (expert, random) or a trained
+    # checkpoint: checkpoint:RUN[/STEP], and blind:RUN[/STEP] for the same checkpoint with blanked images.
+    policy: tuple[str, ...] = ("expert",)
     suite: str = "bridge"  # a suite in onevla.sim.suites.SUITES
     split: str = "benchmark"  # benchmark: the 24 fixed configurations per task; train: drawn layouts
     episodes: int = N_BENCHMARK  # episodes per task; on the benchmark split episode i is configuration i % 24
@@ -33,14 +34,20 @@ class EvalConfig:
     image_size: int = 112  # [px] rendered observation size
     seed: int = 0  # episode i of every task uses seed + i
     media: int = 0  # the first `media` episodes of each policy and task also go to out/media/ as HTML pages
+    workers: int = 1  # rollout processes (spawned, one torch thread each); results do not depend on it
+    # How checkpoint and blind policies act (chunks, ensembling, gripper, CoT, weights).
+    checkpoint: PolicyConfig = field(default_factory=PolicyConfig)
     out: str = "runs/eval"  # output directory (episodes.jsonl, summary.json, table.md, config.json)
 
     def __post_init__(self):
+        valid = ", ".join((*POLICIES, *CHECKPOINT_FORMS))
         if not self.policy:
-            raise ConfigError(f"policy needs at least one of {', '.join(POLICIES)}")
+            raise ConfigError(f"policy needs at least one of {valid}")
         for name in self.policy:
-            if name not in POLICIES:
-                raise ConfigError(f"unknown policy {name!r}; valid policies: {', '.join(POLICIES)}")
+            if not is_valid_policy(name):
+                raise ConfigError(f"unknown policy {name!r}; valid policies: {valid}")
+        if self.workers <= 0:
+            raise ConfigError(f"workers must be positive; got {self.workers}")
         get_suite(self.suite)
         if self.episodes <= 0:
             raise ConfigError(f"episodes must be positive; got {self.episodes}")
@@ -104,19 +111,17 @@ def _check_same_settings(path: Path, config: EvalConfig) -> None:
             )
 
 
-def _write_media(out: Path, env, policy: str, env_id: str, seed: int, states: list) -> None:
-    """The episode as a self-contained meshcat page: out/media/<policy>/<task>-seed<seed>.html."""
-    import numpy as np
+def _progress(total: int):
+    """A callback printing one line per finished episode (count, policy, task, seed, outcome)."""
+    count = 0
 
-    from onevla.sim.meshcat_scene import export_html
-    from onevla.sim.suites import task_name
+    def report(item: Item, result: dict) -> None:
+        nonlocal count
+        count += 1
+        outcome = "success" if result[C.INFO_SUCCESS] else result[C.INFO_FAILURE_REASON]
+        print(f"[{count}/{total}] {item.policy} {item.env_id} seed {item.seed}: {outcome}", flush=True)
 
-    base = env.unwrapped
-    path = out / "media" / policy / f"{task_name(env_id)}-seed{seed}.html"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    title = f"{env_id} seed {seed} ({policy})"
-    export_html(base.model, np.stack(states), path, fps=env.metadata["render_fps"], title=title,
-                instruction=base.layout.instruction)  # fmt: skip
+    return report
 
 
 def evaluate(config: EvalConfig) -> dict:
@@ -130,29 +135,24 @@ def evaluate(config: EvalConfig) -> dict:
     env_ids = config.env_ids()
     seeds = [config.seed + i for i in range(config.episodes)]
     started = time.perf_counter()
-    for env_id in env_ids:
-        env = gym.make(env_id, **config.env_kwargs())
-        try:
-            for name in config.policy:
-                policy = make_policy(name)
-                todo = [s for s in seeds if (name, env_id, s) not in done]
-                for seed in todo:
-                    states = [] if seed < config.seed + config.media else None
-                    result = run_episode(env, policy, seed, states=states)
-                    if states is not None:
-                        _write_media(out, env, name, env_id, seed, states)
-                    log.append({"policy": name, "env_id": env_id, "split": config.split, **result})
-                rs = [
-                    r
-                    for r in log.results
-                    if r["policy"] == name and r["env_id"] == env_id and r["seed"] in seeds
-                ]
-                rate = sum(r[C.INFO_SUCCESS] for r in rs) / max(len(rs), 1)
-                print(
-                    f"{env_id:42s} {name:8s} {len(rs):3d} episodes  success {100 * rate:5.1f} %", flush=True
-                )
-        finally:
-            env.close()
+    items = [Item(name, env_id, seed, seed < config.seed + config.media)
+             for name in config.policy for env_id in env_ids for seed in seeds
+             if (name, env_id, seed) not in done]  # fmt: skip
+    setup = Setup(env_kwargs=config.env_kwargs(), policy_config=config.checkpoint, out=str(out))
+    progress = _progress(len(items))
+
+    def on_result(item: Item, result: dict) -> None:
+        log.append({"policy": item.policy, "env_id": item.env_id, "split": config.split, **result})
+        progress(item, result)
+
+    run_items(items, config.workers, setup, on_result)
+    for name in config.policy:
+        for env_id in env_ids:
+            rs = [
+                r for r in log.results if r["policy"] == name and r["env_id"] == env_id and r["seed"] in seeds
+            ]
+            rate = sum(r[C.INFO_SUCCESS] for r in rs) / max(len(rs), 1)
+            print(f"{env_id:42s} {name:8s} {len(rs):3d} episodes  success {100 * rate:5.1f} %", flush=True)
     results = [
         r
         for r in log.results
@@ -164,6 +164,9 @@ def evaluate(config: EvalConfig) -> dict:
         "randomization": config.randomization if config.split == "train" else "none",
         "max_steps": config.max_steps,
         "seeds": seeds,
+        "checkpoints": {
+            name: describe_checkpoint(name.partition(":")[2]) for name in config.policy if ":" in name
+        },
         "code_revision": code_revision(),
         "wall_time_s": round(time.perf_counter() - started, 1),
     }

@@ -1,9 +1,12 @@
 """Policies that `onevla eval` can roll out: `reset(env, seed)` then `act(obs) -> (11,) unified action`.
 
 `expert` is the privileged scripted expert (the upper bound); `random` draws uniformly within the action
-bounds (the floor). A checkpoint policy joins them when the model lands; it plugs into `make_policy`.
+bounds (the floor). `checkpoint:SPEC` is a trained OneVLA (`eval.checkpoint_policy.CheckpointPolicy`) and
+`blind:SPEC` the same checkpoint with every image blanked (the blind baseline); SPEC is a run directory
+(its last checkpoint), `RUN/STEP`, `RUN/step-XXXXXXX` or a model directory (`resolve_checkpoint`).
 """
 
+import dataclasses
 from typing import Protocol
 
 import numpy as np
@@ -55,11 +58,38 @@ class RandomPolicy:
         return self._rng.uniform(C.ACTION_LOW, C.ACTION_HIGH).astype(np.float32)
 
 
-POLICIES = {"expert": ExpertPolicy, "random": RandomPolicy}
+POLICIES = {"expert": ExpertPolicy, "random": RandomPolicy}  # the built-ins, by name
+CHECKPOINT_KINDS = ("checkpoint", "blind")  # prefixes of "KIND:SPEC" names (a checkpoint, with images or not)
+CHECKPOINT_FORMS = tuple(f"{kind}:RUN[/STEP]" for kind in CHECKPOINT_KINDS)  # for error messages
 
 
-def make_policy(name: str) -> Policy:
-    """The policy called `name`; an unknown name is a clear error listing the valid ones."""
+def _checkpoint_name(name: str) -> tuple[str, str] | None:
+    """(kind, spec) of a "checkpoint:SPEC" or "blind:SPEC" name with a non-empty SPEC, else None."""
+    kind, sep, spec = name.partition(":")
+    return (kind, spec) if sep and kind in CHECKPOINT_KINDS and spec else None
+
+
+def is_valid_policy(name: str) -> bool:
+    """Whether `make_policy` knows the name: a built-in, or a well-formed "checkpoint:SPEC" / "blind:SPEC"
+    (whether SPEC exists is checked when the policy is made, by `resolve_checkpoint`)."""
+    return name in POLICIES or _checkpoint_name(name) is not None
+
+
+def make_policy(name: str, policy_config=None) -> Policy:
+    """The policy called `name`; an unknown name is a clear error listing the valid ones.
+
+    `policy_config` (an `eval.checkpoint_policy.PolicyConfig`, default one when None) configures a checkpoint
+    policy; its `blind` field is set by the name's prefix. Built-ins take no config."""
+    checkpoint = _checkpoint_name(name)
+    if checkpoint is not None:
+        from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig  # torch: only when asked
+
+        kind, spec = checkpoint
+        config = dataclasses.replace(policy_config or PolicyConfig(), blind=kind == "blind")
+        return CheckpointPolicy(spec, config)
     if name not in POLICIES:
-        raise ConfigError(f"unknown policy {name!r}; valid policies: {', '.join(POLICIES)}")
+        raise ConfigError(
+            f"unknown policy {name!r}; valid policies: {', '.join((*POLICIES, *CHECKPOINT_FORMS))} "
+            "(RUN: a run directory or a model directory; STEP: a step number or step-XXXXXXX)"
+        )
     return POLICIES[name]()

@@ -78,6 +78,7 @@ INFO_EPISODE_SEED = "episode_seed"
 FAIL_DIVERGED = "diverged"  # the physics blew up
 FAIL_NAN_ACTION = "nan_action"  # the policy returned a non-finite action (the simulator was not stepped)
 FAIL_NOT_ON_TARGET = "not_on_target"  # ran to the end without success
+FAIL_CRASHED = "crashed"  # the policy or env raised (eval keeps the traceback); the episode counts as failed
 
 # Episode caps (DESIGN.md 3.3): the OneVLA release's 120 steps; SimplerEnv's 60 as an option.
 MANI_MAX_STEPS = 120

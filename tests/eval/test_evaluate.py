@@ -1,5 +1,6 @@
 """The eval report: schema, resumability, baselines, NaN actions, reproducibility."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -170,3 +171,71 @@ def test_media_option_writes_a_page_for_the_first_episodes(tmp_path):
     ]
     commands = decode_commands(pages[0].read_text())
     assert any(c.get("type") == "set_animation" for c in commands)
+
+
+def _episodes(out) -> dict:
+    """Per-episode results keyed by (policy, env_id, seed), without wall-clock-free keys removed."""
+    rows = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    return {(r["policy"], r["env_id"], r["seed"]): r for r in rows}
+
+
+def test_results_do_not_depend_on_the_worker_count(tmp_path):
+    tasks = (TASK, "OneVLA/WidowX-PutSpoonOnTowel-v0")
+    one = _config(tmp_path / "one", policy=("random",), tasks=tasks, episodes=2, max_steps=8, image_size=56)
+    two = dataclasses.replace(one, workers=2, out=str(tmp_path / "two" / "ev"))
+    evaluate(one)
+    evaluate(two)
+    assert _episodes(tmp_path / "one" / "ev") == _episodes(tmp_path / "two" / "ev")
+
+
+class _CrashOnSeedOne:
+    name = "crashy"
+
+    def reset(self, env, seed):
+        self.seed = seed
+
+    def act(self, obs):
+        if self.seed == 1:
+            raise RuntimeError("policy bug on seed 1")
+        return np.zeros(C.ACTION_DIM, dtype=np.float32)
+
+
+def test_a_crash_in_one_episode_fails_only_that_episode(tmp_path, monkeypatch):
+    from onevla.eval import policies
+
+    monkeypatch.setitem(policies.POLICIES, "crashy", _CrashOnSeedOne)
+    summary = evaluate(_config(tmp_path, policy=("crashy",), episodes=3, max_steps=4, image_size=56))
+    episodes = _episodes(tmp_path / "ev")
+    crashed = episodes[("crashy", TASK, 1)]
+    assert crashed["failure_reason"] == C.FAIL_CRASHED and "policy bug on seed 1" in crashed["traceback"]
+    assert episodes[("crashy", TASK, 0)]["failure_reason"] == C.FAIL_NOT_ON_TARGET
+    assert episodes[("crashy", TASK, 2)]["steps"] == 4
+    assert summary["tasks"][TASK]["episodes"] == 3
+
+
+def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path):
+    """A tiny model trained 2 steps, evaluated on one episode per task over 2 workers, with the blind row."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "train"))
+    from train_helpers import write_dataset
+
+    from onevla.train.config import TrainConfig
+    from onevla.train.trainer import train
+
+    write_dataset(tmp_path / "data", [6] * 4, "mani", seed=0)
+    run = tmp_path / "run"
+    train(TrainConfig(preset="tiny", data=(str(tmp_path / "data"),), out=str(run), tasks="mani", steps=2,
+                      batch_size=4, image_size=32, save_every=0, val_every=0, progress=False,
+                      tensorboard=False, threads=1, warmup_steps=1, val_episodes=0.25))  # fmt: skip
+    config = EvalConfig(policy=(f"checkpoint:{run}", f"blind:{run}", "random"), episodes=1, max_steps=6,
+                        image_size=56, workers=2, out=str(tmp_path / "ev"))  # fmt: skip
+    summary = evaluate(config)
+    episodes = _episodes(tmp_path / "ev")
+    assert len(episodes) == 3 * 4  # 3 policies x 4 tasks x 1 episode
+    assert all(r["failure_reason"] != C.FAIL_CRASHED for r in episodes.values()), episodes
+    meta = summary["checkpoints"][f"checkpoint:{run}"]
+    assert meta["step"] == 2 and len(meta["normalizer"]) == 16
+    table = (tmp_path / "ev" / "table.md").read_text()
+    assert f"checkpoint:{run}" in table and f"blind:{run}" in table

@@ -1,0 +1,283 @@
+"""The checkpoint policy: a trained OneVLA behind the eval `Policy` protocol (`reset(env, seed)`, `act(obs)`).
+
+The model has two verbs and knows nothing of episodes (STYLE.md 6); this wrapper owns what lies between an
+env observation and the simulator (issue 6, DESIGN.md 3.1 and 3.6), so eval and a policy server share it:
+- observation -> `Sample` (the model's cameras, instruction, state, task; for navigation the frame history
+  chosen by the model's one rule, `onevla.model.processor.history_indices`); the model's own processor and
+  normaliser do the rest, exactly as in training;
+- action chunks: the model predicts (T, 11); the first `execute` are executed before it is asked again, or,
+  with `ensemble`, it is asked every step and the overlapping predictions for a step are averaged (ACT);
+- post-processing of each executed action: clip to the action bounds, binarise the gripper, navigation
+  one-hot by argmax or the STOP threshold, the other task's dims zeroed. A non-finite model output is passed
+  through unclipped, so `rollout.run_episode` ends the episode as `nan_action` without stepping the sim;
+- flow noise seeded per (episode seed, step of the model call): results never depend on the worker count
+  or on what ran before (DESIGN.md 3.6).
+"""
+
+import dataclasses
+import json
+import re
+import warnings
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from onevla.errors import ConfigError
+from onevla.model.modeling import CONFIG_FILE, WEIGHTS_FILE, OneVLA
+from onevla.model.processor import Sample, history_indices
+from onevla.sim import contracts as C
+from onevla.train.checkpoint import CHECKPOINTS, EMA_FILE, TRAIN_STATE, last_checkpoint, step_dir_name
+
+WEIGHTS = ("ema", "raw")
+_STEP_DIR = re.compile(r"step-\d+")
+_NOISE_STREAM = 31  # tag in the noise seed, so it shares no seed with other per-episode generators
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """How a checkpoint is turned into actions. Checked here; `execute` also against the model's horizon."""
+
+    execute: int = 2  # k: actions run from each chunk before replanning, 1..T (ignored with ensemble)
+    ensemble: bool = False  # ACT temporal ensembling: replan every step, average the overlapping chunks
+    ensemble_decay: float = 0.1  # m >= 0: chunk i (0 = oldest covering the step) weighs exp(-m * i)
+    binarize_gripper: bool = True  # manipulation: gripper -> -1 (closed) / +1 (open) by sign (0 -> open)
+    stop_threshold: float | None = None  # navigation, in [0, 1]: STOP when p_stop >= it, else argmax of the
+    # other three commands; None: plain argmax over dims 0-3
+    cot: bool = False  # generate chain-of-thought text before each chunk (model.generate); kept in .texts
+    weights: str = "ema"  # ema: ema.safetensors if present, else model.safetensors (warned); raw: the latter
+    blind: bool = False  # every image (and history frame) zeroed before the model sees it: the blind baseline
+    num_steps: int | None = None  # denoising (Euler) steps, >= 1; None: the model's (required with cot)
+    device: str = "cpu"  # torch device of the model
+    threads: int = 1  # torch threads in this process (eval workers: 1), >= 1
+
+    def __post_init__(self):
+        if self.execute < 1:
+            raise ConfigError(f"execute must be in 1..T (the model's chunk horizon); got {self.execute}")
+        if not self.ensemble_decay >= 0:
+            raise ConfigError(f"ensemble_decay must be >= 0 (0: plain mean); got {self.ensemble_decay}")
+        if self.stop_threshold is not None and not 0 <= self.stop_threshold <= 1:
+            raise ConfigError(f"stop_threshold must be None or in [0, 1]; got {self.stop_threshold}")
+        if self.weights not in WEIGHTS:
+            raise ConfigError(f"weights must be one of {', '.join(WEIGHTS)}; got {self.weights!r}")
+        if self.num_steps is not None and self.num_steps < 1:
+            raise ConfigError(f"num_steps must be None (the model's) or >= 1; got {self.num_steps}")
+        if self.cot and self.num_steps is not None:
+            raise ConfigError(
+                "num_steps must be None with cot=True: model.generate always uses the model's own denoising "
+                "steps (head.num_inference_steps)"
+            )
+        if self.threads < 1:
+            raise ConfigError(f"threads must be >= 1; got {self.threads}")
+        if not self.device:
+            raise ConfigError("device must name a torch device (cpu, cuda, cuda:0)")
+
+
+def _is_model_dir(path: Path) -> bool:
+    return (path / CONFIG_FILE).is_file() and (path / WEIGHTS_FILE).is_file()
+
+
+def resolve_checkpoint(spec: str | Path) -> Path:
+    """The model directory that `spec` names:
+    - a model directory itself (config.json + model.safetensors), e.g. `RUN/checkpoints/step-0000500`;
+    - `RUN`, a run directory: its last complete checkpoint (`RUN/checkpoints/last`);
+    - `RUN/step-0000500` or `RUN/500`: that step of the run.
+    Anything else is a ConfigError naming what was looked for."""
+    path = Path(spec)
+    if _is_model_dir(path):
+        return path
+    if (path / CHECKPOINTS).is_dir():
+        last = last_checkpoint(path)
+        if last is None:
+            raise ConfigError(
+                f"run {path} has no complete checkpoint ({path / CHECKPOINTS / 'last'} is missing)"
+            )
+        return last
+    run, name = path.parent, path.name
+    if (run / CHECKPOINTS).is_dir() and (_STEP_DIR.fullmatch(name) or name.isdigit()):
+        step_dir = run / CHECKPOINTS / (name if not name.isdigit() else step_dir_name(int(name)))
+        if _is_model_dir(step_dir):
+            return step_dir
+        have = sorted(p.name for p in (run / CHECKPOINTS).glob("step-*") if _is_model_dir(p))
+        raise ConfigError(f"run {run} has no checkpoint {step_dir.name}; it has {have or 'none'}")
+    raise ConfigError(
+        f"no checkpoint at {str(spec)!r}: looked for a model directory ({CONFIG_FILE} + {WEIGHTS_FILE}), "
+        f"a run directory ({CHECKPOINTS}/last inside) and RUN/step-XXXXXXX or RUN/STEP"
+    )
+
+
+def describe_checkpoint(spec: str | Path) -> dict:
+    """JSON-able facts of a checkpoint without loading its weights: directory, training step (from
+    train_state.json when it is a training checkpoint), normalisation-stats fingerprint."""
+    from onevla.model.normalizer import Normalizer
+
+    model_dir = resolve_checkpoint(spec)
+    state_file = model_dir / TRAIN_STATE
+    step = json.loads(state_file.read_text()).get("step") if state_file.is_file() else None
+    return {"checkpoint": str(model_dir.resolve()), "step": step,
+            "normalizer": Normalizer.load(model_dir).fingerprint()}  # fmt: skip
+
+
+def noise_seed(episode_seed: int, step: int) -> int:
+    """The flow-noise seed of the model call at `step` of the episode with `episode_seed`: a pure function of
+    the two, so results do not depend on worker count or call history."""
+    entropy = [int(episode_seed) % 2**64, int(step), _NOISE_STREAM]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
+def postprocess(raw: np.ndarray, task: str, config: PolicyConfig) -> np.ndarray:
+    """One raw model action (11,) in env units -> the executed unified action (11,) float32.
+
+    Manipulation: clipped to [ACTION_LOW, ACTION_HIGH], gripper binarised by sign (when configured), dims
+    0-3 zero. Navigation: a one-hot over dims 0-3 (argmax, or the STOP threshold rule) with dims 4-10 zero;
+    decided on the unclipped values (clipping at 1 could tie them). A raw action with any non-finite value
+    is returned as it is: the rollout must see it and end the episode (`nan_action`), not get a clipped or
+    argmaxed finite action."""
+    raw = np.asarray(raw, np.float32)
+    if raw.shape != (C.ACTION_DIM,):
+        raise ConfigError(f"a model action must have shape ({C.ACTION_DIM},); got {raw.shape}")
+    if not np.all(np.isfinite(raw)):
+        return raw.copy()
+    if task == C.TASK_NAVI:
+        nav = raw[C.NAV_SLICE]
+        if config.stop_threshold is None:
+            command = int(np.argmax(nav))
+        elif nav[C.NAV_STOP_INDEX] >= config.stop_threshold:
+            command = C.NAV_STOP_INDEX
+        else:
+            command = int(np.argmax(np.delete(nav, C.NAV_STOP_INDEX)))  # STOP is the last nav dim
+        action = np.zeros(C.ACTION_DIM, np.float32)
+        action[C.NAV_SLICE.start + command] = 1.0
+        return action
+    action = np.clip(raw, C.ACTION_LOW, C.ACTION_HIGH)
+    action[C.NAV_SLICE] = 0.0
+    if config.binarize_gripper:
+        g = action[C.GRIPPER_INDEX]
+        action[C.GRIPPER_INDEX] = C.GRIPPER_OPEN if g >= 0 else C.GRIPPER_CLOSED
+    return action
+
+
+class CheckpointPolicy:
+    """A OneVLA checkpoint as an eval policy. Loads the model once; `reset` starts an episode.
+
+    Chunking: without `ensemble`, the model is called at steps 0, k, 2k, ... (k = `execute`) and the first k
+    actions of its (T, 11) chunk are queued. With `ensemble`, it is called every step; the action for step t
+    averages the predictions for t of every chunk that covers it, chunk i (0 = the oldest) weighted
+    exp(-m * i) as in ACT (Zhao et al. 2023): the oldest prediction weighs most, so the action changes
+    smoothly. Averaging is on the raw (unclipped) outputs, before post-processing.
+
+    Exposed for tests and tools: `texts` (chain of thought per model call of the episode), `call_steps` (the
+    step of each model call), `history_steps` (the history frame indices of the last Sample built).
+    """
+
+    def __init__(self, spec: str | Path, config: PolicyConfig = PolicyConfig()):
+        self.config = config
+        self.name = "blind" if config.blind else "checkpoint"
+        self.model_dir = resolve_checkpoint(spec)
+        self.weights = WEIGHTS_FILE
+        if config.weights == "ema":
+            if (self.model_dir / EMA_FILE).is_file():
+                self.weights = EMA_FILE
+            else:
+                warnings.warn(
+                    f"{self.model_dir} has no {EMA_FILE} (trained without EMA); using the raw {WEIGHTS_FILE}",
+                    stacklevel=2,
+                )
+        torch.set_num_threads(config.threads)
+        self.model = OneVLA.from_pretrained(self.model_dir, config.device, weights=self.weights).eval()
+        self.horizon = self.model.config.head.horizon
+        if config.execute > self.horizon:
+            raise ConfigError(
+                f"execute must be in 1..{self.horizon} (the checkpoint's chunk horizon T); "
+                f"got {config.execute}"
+            )
+        self._clear()
+        self._seed: int | None = None  # set by reset; act before it is an error
+
+    # --- episode ------------------------------------------------------------------------------------------
+    def reset(self, env, seed: int) -> None:
+        """Start an episode: clear the chunk queue, the ensemble buffer, the frame history and the texts;
+        `seed` (the episode seed) seeds the flow noise of every model call. `env` is not used."""
+        self._clear()
+        self._seed = int(seed)
+
+    def _clear(self) -> None:
+        self._step = 0  # env steps taken this episode (= index of the next action)
+        self._queue: deque[np.ndarray] = deque()  # raw actions still to execute from the last chunk
+        self._chunks: list[tuple[int, np.ndarray]] = []  # ensemble: (step of the call, (T, 11) raw chunk)
+        self._frames: list[np.ndarray] = []  # navigation: the first camera's frame of every step so far
+        self.texts: list[str] = []
+        self.call_steps: list[int] = []
+        self.history_steps: list[int] = []
+
+    def act(self, obs: dict) -> np.ndarray:
+        """The next unified action (11,) float32 for the env observation `obs`."""
+        if self._seed is None:
+            raise ConfigError("call reset(env, seed) before act(obs): the noise is seeded per episode")
+        task = obs[C.OBS_TASK]
+        if self.config.ensemble:
+            self._chunks.append((self._step, self._predict(obs)))
+            self._chunks = [(s, c) for s, c in self._chunks if self._step - s < len(c)]
+            preds = np.stack([c[self._step - s] for s, c in self._chunks])  # (n, 11), oldest first
+            w = np.exp(-self.config.ensemble_decay * np.arange(len(preds)))
+            raw = (w[:, None] * preds).sum(0) / w.sum()
+        else:
+            if not self._queue:
+                self._queue.extend(self._predict(obs)[: self.config.execute])
+            raw = self._queue.popleft()
+        if task == C.TASK_NAVI:
+            self._frames.append(np.asarray(obs[C.OBS_IMAGES][self.model.config.cameras[0]]))
+        self._step += 1
+        return postprocess(raw, task, self.config)
+
+    def _predict(self, obs: dict) -> np.ndarray:
+        """One model call at the current step: (T, 11) raw actions in env units."""
+        sample = self.observation_sample(obs)
+        seed = noise_seed(self._seed, self._step)
+        self.call_steps.append(self._step)
+        if self.config.cot:
+            text, chunk = self.model.generate(sample, seed=seed)
+            self.texts.append(text)
+        else:
+            chunk = self.model.sample_actions(sample, seed=seed, num_steps=self.config.num_steps)
+        return np.asarray(chunk, np.float32)
+
+    def observation_sample(self, obs: dict) -> Sample:
+        """The `Sample` the model sees for `obs` at the current step (blanked when blind). Navigation: the
+        history is this episode's earlier frames at `history_indices(step, max_history_frames)`."""
+        cameras = self.model.config.cameras
+        missing = [c for c in cameras if c not in obs[C.OBS_IMAGES]]
+        if missing:
+            raise ConfigError(
+                f"the observation lacks camera(s) {missing}; the checkpoint uses {list(cameras)}: make the "
+                f"env with cameras={tuple(cameras)}"
+            )
+        images = {c: np.asarray(obs[C.OBS_IMAGES][c]) for c in cameras}
+        history: list[np.ndarray] = []
+        self.history_steps = []
+        if obs[C.OBS_TASK] == C.TASK_NAVI:
+            self.history_steps = history_indices(self._step, self.model.config.max_history_frames)
+            history = [self._frames[i] for i in self.history_steps]
+        if self.config.blind:
+            images = {c: np.zeros_like(im) for c, im in images.items()}
+            history = [np.zeros_like(f) for f in history]
+        return Sample(
+            images=images,
+            instruction=str(obs[C.OBS_INSTRUCTION]),
+            state=np.asarray(obs[C.OBS_STATE], np.float32),
+            task=obs[C.OBS_TASK],
+            history=history,
+        )
+
+    # --- records ------------------------------------------------------------------------------------------
+    def info(self) -> dict:
+        """JSON-able: checkpoint directory and step, weights file, normaliser fingerprint, policy config."""
+        return {
+            "policy": self.name,
+            **describe_checkpoint(self.model_dir),
+            "weights": self.weights,
+            "horizon": self.horizon,
+            "config": dataclasses.asdict(self.config),
+        }
