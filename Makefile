@@ -12,9 +12,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-# Main job: until the learning loop exists, the expert and random baselines on the Bridge benchmark.
+# Main job: record Bridge demonstrations, train the tiny OneVLA, evaluate it closed loop beside its blind,
+# expert and random baselines on the benchmark, print the table (about 20 minutes on 2 cores).
 demo: $(STAMP)
-	$(VENV)/bin/onevla eval --policy expert random --suite bridge --split benchmark --out runs/demo
+	$(VENV)/bin/onevla demo --out runs/demo
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -34,6 +34,7 @@ class EvalConfig:
     image_size: int = 112  # [px] rendered observation size
     seed: int = 0  # episode i of every task uses seed + i
     media: int = 0  # the first `media` episodes of each policy and task also go to out/media/ as HTML pages
+    baseline_episodes: int | None = None  # episodes per task of the policies after the first (None: episodes)
     workers: int = 1  # rollout processes (spawned, one torch thread each); results do not depend on it
     # How checkpoint and blind policies act (chunks, ensembling, gripper, CoT, weights).
     checkpoint: PolicyConfig = field(default_factory=PolicyConfig)
@@ -46,6 +47,10 @@ class EvalConfig:
         for name in self.policy:
             if not is_valid_policy(name):
                 raise ConfigError(f"unknown policy {name!r}; valid policies: {valid}")
+        if self.baseline_episodes is not None and not 0 < self.baseline_episodes <= self.episodes:
+            raise ConfigError(
+                f"baseline_episodes must be in [1, episodes={self.episodes}]; got {self.baseline_episodes}"
+            )
         if self.workers <= 0:
             raise ConfigError(f"workers must be positive; got {self.workers}")
         get_suite(self.suite)
@@ -135,8 +140,10 @@ def evaluate(config: EvalConfig) -> dict:
     env_ids = config.env_ids()
     seeds = [config.seed + i for i in range(config.episodes)]
     started = time.perf_counter()
+    n_baseline = config.baseline_episodes or config.episodes
+    policy_seeds = {name: seeds if i == 0 else seeds[:n_baseline] for i, name in enumerate(config.policy)}
     items = [Item(name, env_id, seed, seed < config.seed + config.media)
-             for name in config.policy for env_id in env_ids for seed in seeds
+             for name in config.policy for env_id in env_ids for seed in policy_seeds[name]
              if (name, env_id, seed) not in done]  # fmt: skip
     setup = Setup(env_kwargs=config.env_kwargs(), policy_config=config.checkpoint, out=str(out))
     progress = _progress(len(items))
@@ -146,18 +153,13 @@ def evaluate(config: EvalConfig) -> dict:
         progress(item, result)
 
     run_items(items, config.workers, setup, on_result)
+    wanted = {(name, env_id, seed) for name, ss in policy_seeds.items() for env_id in env_ids for seed in ss}
+    results = [r for r in log.results if EpisodeLog.key(r) in wanted]
     for name in config.policy:
         for env_id in env_ids:
-            rs = [
-                r for r in log.results if r["policy"] == name and r["env_id"] == env_id and r["seed"] in seeds
-            ]
+            rs = [r for r in results if r["policy"] == name and r["env_id"] == env_id]
             rate = sum(r[C.INFO_SUCCESS] for r in rs) / max(len(rs), 1)
             print(f"{env_id:42s} {name:8s} {len(rs):3d} episodes  success {100 * rate:5.1f} %", flush=True)
-    results = [
-        r
-        for r in log.results
-        if r["seed"] in seeds and r["env_id"] in env_ids and r["policy"] in config.policy
-    ]
     meta = {
         "suite": config.suite,
         "split": config.split,

@@ -263,5 +263,5 @@ def _resize(image: np.ndarray, size: int) -> np.ndarray:
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         raise ConfigError(f"images must be uint8 (H, W, 3); got {image.dtype} {image.shape}")
     if image.shape[:2] == (size, size):
-        return image
+        return image if image.flags.writeable else image.copy()  # torch warns on read-only arrays
     return np.array(Image.fromarray(image).resize((size, size), Image.BILINEAR))

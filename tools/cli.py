@@ -15,6 +15,7 @@ def _commands() -> dict:
     from onevla.sim.data.generate import GenerateConfig, generate
     from onevla.tools.bench import BenchConfig, bench_main
     from onevla.tools.data_cmd import DataConfig, data_main
+    from onevla.tools.demo import DemoConfig, demo_main
     from onevla.tools.tokenizer_cmd import TokenizerConfig, tokenizer_main
     from onevla.tools.view import ViewConfig, view_main
     from onevla.train.config import TrainConfig
@@ -26,6 +27,7 @@ def _commands() -> dict:
         "train": (TrainConfig, train_main),
         "eval": (EvalConfig, evaluate),
         "view": (ViewConfig, view_main),
+        "demo": (DemoConfig, demo_main),
         "bench": (BenchConfig, bench_main),
         "tokenizer": (TokenizerConfig, tokenizer_main),
     }

@@ -1,0 +1,21 @@
+"""A reduced `onevla demo`: every phase runs and the table has the four rows; a rerun resumes."""
+
+import json
+
+from onevla.tools.demo import DemoConfig, demo
+
+
+def test_reduced_demo_records_trains_evaluates_and_resumes(tmp_path, capsys):
+    config = DemoConfig(out=str(tmp_path / "demo"), episodes=1, steps=2, eval_episodes=1, baseline_episodes=1,
+                        max_steps=6, workers=1)  # fmt: skip
+    summary = demo(config)
+    run = tmp_path / "demo" / "train"
+    assert set(summary["policies"]) == {f"checkpoint:{run}", f"blind:{run}", "expert", "random"}
+    assert all(t["episodes"] == 1 for p in summary["policies"].values() for t in p["tasks"].values())
+    record = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert {"generate_s", "train_s", "eval_s"} <= set(record)
+    assert "checkpoint:" in (tmp_path / "demo" / "eval" / "table.md").read_text()
+    capsys.readouterr()
+    demo(config)  # everything is done: nothing is recorded, trained or rolled out again
+    out = capsys.readouterr().out
+    assert "[1/" not in out  # no episode ran

@@ -1,0 +1,95 @@
+"""`onevla demo`: the whole loop on the embedded default, as the README's main job.
+
+1. record Bridge demonstrations with the scripted expert (DART-perturbed) into `OUT/data`;
+2. train the tiny OneVLA on them through the manipulation stages (`--tasks mani`: stage 1 manipulation +
+   VQA, stage 2 the same mix, stage 3 adds chain-of-thought) into `OUT/train`;
+3. evaluate the trained checkpoint closed loop on the benchmark split (24 configurations per task), beside
+   the blind policy (the same checkpoint, images blanked), the expert and random actions, into `OUT/eval`;
+and print the table. Each phase is resumable: rerunning the command skips what is done (a recorded
+dataset, a finished training run, finished episodes). Phase wall times go to `OUT/demo.json`.
+
+The defaults fit about 20 minutes on 2 CPU cores; the flags scale every phase up.
+"""
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from onevla.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    out: str = "runs/demo"  # everything goes under here: data/, train/, eval/, demo.json
+    episodes: int = 100  # recording attempts per task (expert failures are not written)
+    randomization: str = "low"  # training-split randomisation of the recorded scenes (none | low | full)
+    steps: int = 1000  # training steps of the tiny preset (batch 32)
+    eval_episodes: int = 24  # benchmark episodes per task for the trained checkpoint
+    baseline_episodes: int = 8  # per task for the blind, expert and random rows
+    execute: int = 2  # actions executed from each predicted chunk of 5
+    max_steps: int = 120  # evaluation episode cap (the OneVLA release's 120; fewer only for a quick look)
+    workers: int = 2  # processes for recording and for evaluation
+    seed: int = 0  # recording seeds start here; the training seed
+
+    def __post_init__(self):
+        for name in (
+            "episodes",
+            "steps",
+            "eval_episodes",
+            "baseline_episodes",
+            "execute",
+            "max_steps",
+            "workers",
+        ):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name} must be positive; got {getattr(self, name)}")
+        if self.baseline_episodes > self.eval_episodes:
+            raise ConfigError("baseline_episodes must not exceed eval_episodes")
+
+
+def demo(config: DemoConfig) -> dict:
+    from onevla.eval.checkpoint_policy import PolicyConfig
+    from onevla.eval.evaluate import EvalConfig, evaluate
+    from onevla.sim.data.generate import GenerateConfig, generate
+    from onevla.train import checkpoint as ckpt
+    from onevla.train.config import TrainConfig
+    from onevla.train.trainer import train
+
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    data = out / "data"
+    generate(GenerateConfig(suite="bridge", episodes=config.episodes, workers=config.workers,
+                            seed=config.seed, out=str(data), randomization=config.randomization))  # fmt: skip
+    times["generate_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    run = out / "train"
+    train_config = TrainConfig(preset="tiny", data=(str(data),), out=str(run), tasks="mani",
+                               steps=config.steps, seed=config.seed)  # fmt: skip
+    last = ckpt.last_checkpoint(run)
+    if last is None or json.loads((last / ckpt.TRAIN_STATE).read_text())["step"] < config.steps:
+        train(dataclasses.replace(train_config, resume=last is not None))
+    times["train_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    policies = (f"checkpoint:{run}", f"blind:{run}", "expert", "random")
+    summary = evaluate(EvalConfig(policy=policies, suite="bridge", split="benchmark",
+                                  episodes=config.eval_episodes, baseline_episodes=config.baseline_episodes,
+                                  workers=config.workers, checkpoint=PolicyConfig(execute=config.execute),
+                                  max_steps=config.max_steps,
+                                  out=str(out / "eval")))  # fmt: skip
+    times["eval_s"] = time.perf_counter() - t0
+    record = {"config": dataclasses.asdict(config), **{k: round(v, 1) for k, v in times.items()}}
+    (out / "demo.json").write_text(json.dumps(record, indent=1) + "\n")
+    print(f"\ndemo phases: record {times['generate_s'] / 60:.1f} min, train {times['train_s'] / 60:.1f} min, "
+          f"evaluate {times['eval_s'] / 60:.1f} min; table in {out / 'eval' / 'table.md'}")  # fmt: skip
+    return summary
+
+
+def demo_main(config: DemoConfig) -> None:
+    demo(config)
