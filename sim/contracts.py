@@ -19,6 +19,11 @@ MANI_POS_SLICE = slice(4, 7)  # dx, dy, dz  [m], added to the target position in
 MANI_ROT_SLICE = slice(7, 10)  # droll, dpitch, dyaw  [rad], extrinsic x-y-z, left-multiplied onto the target
 GRIPPER_INDEX = 10  # absolute command in [-1, 1]: -1 closed, +1 open
 NAV_STOP_INDEX = 3
+# Navigation commands, by their index in the unified action (argmax over NAV_SLICE executes one).
+NAV_FORWARD_INDEX = 0
+NAV_TURN_LEFT_INDEX = 1
+NAV_TURN_RIGHT_INDEX = 2
+NAV_COMMANDS = ("forward", "turn_left", "turn_right", "stop")  # names of dims 0-3
 
 # Bounds of one action (the action space and the policy's clip). Translation per 5 Hz step  [m],
 # rotation per step  [rad].
@@ -45,6 +50,7 @@ OBS_KEYS = (OBS_IMAGES, OBS_INSTRUCTION, OBS_STATE, OBS_TASK)
 # Camera names.
 CAM_THIRD_PERSON = "third_person"  # Bridge's over-the-shoulder view
 CAM_WRIST = "wrist"
+CAM_EGO = "ego"  # navigation: the base's egocentric camera, about 1.25 m high, 90 degree field of view
 
 # --- State layout (float32, one length for all envs, zeros where a task has none) ----------------------
 # Manipulation, all in the robot base frame. The target pose is in the state because actions accumulate
@@ -55,8 +61,11 @@ STATE_GRIPPER_CMD = slice(9, 10)  # [-1, 1]
 STATE_EE_POS = slice(10, 13)  # measured tool centre  [m]
 STATE_GRIPPER_OPENING = slice(13, 14)  # distance between the fingertip pads  [m]
 STATE_DIM = 14
+# Navigation: all zeros. VLN-CE's agents see only images and the instruction (no GPS or compass), so the
+# nav envs give no pose; the slot keeps one state length for all envs.
 
-CAMERAS = (CAM_THIRD_PERSON, CAM_WRIST)
+CAMERAS = (CAM_THIRD_PERSON, CAM_WRIST)  # manipulation cameras
+NAV_CAMERAS = (CAM_EGO,)
 # The instruction's gymnasium Text space: printable ASCII with the space (gymnasium's default has none).
 INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))
 MAX_INSTRUCTION_LEN = 512
@@ -78,10 +87,30 @@ INFO_EPISODE_SEED = "episode_seed"
 FAIL_DIVERGED = "diverged"  # the physics blew up
 FAIL_NAN_ACTION = "nan_action"  # the policy returned a non-finite action (the simulator was not stepped)
 FAIL_NOT_ON_TARGET = "not_on_target"  # ran to the end without success
+FAIL_NOT_AT_GOAL = "not_at_goal"  # navigation: the episode ended outside the success radius
+
+# --- Navigation info keys (VLN-CE's metrics, sim/nav/metrics.py; distances geodesic unless noted) -------
+INFO_DISTANCE_TO_GOAL = "distance_to_goal"  # [m] geodesic, now; NE at the last step
+INFO_ORACLE_SUCCESS = "oracle_success"  # came within the success radius at some step (OSR)
+INFO_PATH_LENGTH = "path_length"  # [m] TL: length travelled so far (Euclidean, base centre)
+INFO_SPL = "spl"  # success weighted by path length (0 until the episode ends successfully)
+INFO_NDTW = "ndtw"  # normalised dynamic time warping against the reference path, so far
+INFO_SDTW = "sdtw"  # success weighted nDTW
+INFO_REFERENCE_LENGTH = "reference_length"  # [m] geodesic shortest-path length start -> goal
+INFO_STOPPED = "stopped"  # the agent called STOP (or an early-stop rule forced it)
+INFO_COLLISIONS = "collisions"  # commands that ended stalled against an obstacle so far
+INFO_COMMAND = "command"  # name of the command the last step executed (NAV_COMMANDS)
+NAV_METRIC_KEYS = (INFO_DISTANCE_TO_GOAL, INFO_ORACLE_SUCCESS, INFO_PATH_LENGTH, INFO_SPL, INFO_NDTW,
+                   INFO_SDTW, INFO_REFERENCE_LENGTH)  # fmt: skip
 
 # Episode caps (DESIGN.md 3.3): the OneVLA release's 120 steps; SimplerEnv's 60 as an option.
 MANI_MAX_STEPS = 120
 SIMPLER_MAX_STEPS = 60
+# Navigation (DESIGN.md 3.4): VLN-CE's cap; the OneVLA release's early stop forces STOP after 200 steps or
+# after 25 steps without progress toward the goal (options of the nav envs).
+NAV_MAX_STEPS = 500
+ONEVLA_FORCE_STOP_STEPS = 200
+ONEVLA_NO_PROGRESS_STEPS = 25
 
 
 def rot6d_from_matrix(R: np.ndarray) -> np.ndarray:
