@@ -68,7 +68,7 @@ CAMERAS = (CAM_THIRD_PERSON, CAM_WRIST)  # manipulation cameras
 NAV_CAMERAS = (CAM_EGO,)
 # The instruction's gymnasium Text space: printable ASCII with the space (gymnasium's default has none).
 INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))
-MAX_INSTRUCTION_LEN = 512
+MAX_INSTRUCTION_LEN = 1024  # characters; RxR-style navigation instructions run to about 900
 
 # --- info keys ----------------------------------------------------------------------------------------------
 INFO_SUCCESS = "success"  # SimplerEnv's rule at this step

@@ -103,8 +103,8 @@ class CommandConfig:
     turn_deg: float = 15.0  # [deg] TURN_LEFT / TURN_RIGHT angle (30 as the OneVLA release's option)
     accel: float = 1.5  # [m/s^2] linear acceleration and braking of the speed profile
     yaw_accel: float = 6.0  # [rad/s^2]
-    pos_tol: float = 0.006  # [m] FORWARD reached within this
-    yaw_tol: float = math.radians(0.7)  # [rad] TURN reached within this
+    pos_tol: float = 0.003  # [m] FORWARD reached within this
+    yaw_tol: float = math.radians(0.3)  # [rad] TURN reached within this
     stall_window: float = 0.4  # [s] a command that gains less than `stall_progress` over this has stalled
     stall_progress: float = 0.004  # [m] (or rad for turns, scaled by the chassis radius)
     timeout: float = 3.0  # [s] longest a command runs

@@ -109,6 +109,23 @@ class NavGrid:
                 return float(total.min())
         return float("inf")
 
+    def geodesic_points(self, field: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """`geodesic` for many points (N, 2) at once, over their 3x3 cell neighbourhoods (inf where none of
+        those cells is reachable).  (N,)"""
+        points = np.asarray(points, float)
+        j, i = np.floor((points - self.origin) / self.res).astype(int).T
+        H, W = field.shape
+        best = np.full(len(points), np.inf)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                a, b = i + di, j + dj
+                ok = (a >= 0) & (a < H) & (b >= 0) & (b < W)
+                a, b = np.clip(a, 0, H - 1), np.clip(b, 0, W - 1)
+                centres = self.origin + (np.stack([b, a], -1) + 0.5) * self.res
+                value = np.where(ok, field[a, b], np.inf) + np.linalg.norm(centres - points, axis=1)
+                np.minimum(best, value, out=best)
+        return best
+
     def shortest_path(self, field: np.ndarray, start_xy, goal_xy) -> np.ndarray:
         """The shortest path start -> goal as a polyline (K, 2) [m]: descend `field` over the graph from the
         start's cell, then keep only the waypoints line of sight needs. SceneError if unreachable."""
@@ -145,14 +162,16 @@ class NavGrid:
 def _wavefront(D: np.ndarray, nav: np.ndarray, res: float) -> np.ndarray:
     """Relax D over the 16-connected graph of `nav` cells until no distance shrinks."""
     H, W = D.shape
+    D[~nav] = np.inf
     while True:
         before = D.copy()
         for di, dj, length in _MOVES:
-            # D[i, j] <- min(D[i, j], D[i + di, j + dj] + length)
+            # D[i, j] <- min(D[i, j], D[i + di, j + dj] + length), between navigable cells only (a value
+            # never passes through a blocked cell, not even within one sweep)
             src = D[max(di, 0) : H + min(di, 0), max(dj, 0) : W + min(dj, 0)]
             dst = D[max(-di, 0) : H + min(-di, 0), max(-dj, 0) : W + min(-dj, 0)]
-            np.minimum(dst, src + length * res, out=dst)
-        D[~nav] = np.inf
+            nav_dst = nav[max(-di, 0) : H + min(-di, 0), max(-dj, 0) : W + min(-dj, 0)]
+            np.minimum(dst, np.where(nav_dst, src + length * res, np.inf), out=dst)
         if np.array_equal(D, before):
             return D
 

@@ -1,0 +1,365 @@
+"""The navigation environment: the differential-drive base in a generated house, VLN-CE's discrete commands
+on the real dynamics, R2R- or RxR-style instructions, VLN-CE's metrics (DESIGN.md 3.2, 3.4).
+
+Each `step` takes the 11-dim unified action, executes argmax over dims 0-3 (FORWARD 0.25 m, TURN_LEFT,
+TURN_RIGHT by `turn_deg`, STOP; the manipulation dims are ignored) with the wheel-level controller of
+base_robot.py at 50 Hz on 200 Hz physics until the command is reached or stalls, lets the base come to rest,
+and renders the egocentric camera. STOP ends the episode (terminated). The episode is truncated at
+`max_steps` (VLN-CE's 500), or earlier under the options: the OneVLA release's early stop (STOP forced after
+`force_stop_after` steps, or after `stop_after_no_progress` steps without getting closer to the goal) and a
+cap relative to the reference path (`relative_cap`). Success and SPL are judged when the episode ends.
+"""
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from onevla.errors import ActionError, ConfigError
+from onevla.sim import contracts as C
+from onevla.sim.gl import render_error
+from onevla.sim.nav import metrics as M
+from onevla.sim.nav.base_robot import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
+from onevla.sim.nav.episodes import NavEpisode, sample_episode
+from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
+from onevla.sim.nav.scene import PHYSICS_DT
+from onevla.sim.nav.world import World, check_split
+
+CONTROL_DECIMATION = 4  # physics steps per wheel-controller update (50 Hz control on 200 Hz physics)
+SETTLE_MAX_STEPS = 40  # physics steps (0.2 s) at most for the base to come to rest after a command
+REST_SPEED = 0.01  # [m/s] (and rad/s / 2) at rest
+PROGRESS_EPS = 0.1  # [m] a step makes progress if it beats the best distance to the goal by this much
+_DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
+
+@dataclass(frozen=True)
+class NavEnvConfig:
+    """How one navigation env is built; every field can be passed to `gymnasium.make` as a keyword."""
+
+    style: str = "r2r"  # instruction style: r2r (short, landmarks and turns) or rxr (long, dense, egocentric)
+    split: str = "train"  # train | val_seen (new episodes in training houses) | val_unseen (unseen houses)
+    turn_deg: float = 15.0  # [deg] TURN angle: 15 (VLN-CE) or 30 (the OneVLA release's option)
+    image_size: int = 112  # [px] square images; a multiple of 28 (Qwen2.5-VL merges 14 px patches 2x2)
+    cameras: tuple[str, ...] = C.NAV_CAMERAS  # observed cameras (the egocentric one)
+    max_steps: int = C.NAV_MAX_STEPS  # episode cap in commands (VLN-CE's 500)
+    force_stop_after: int | None = None  # STOP forced after this many steps (the OneVLA release: 200)
+    stop_after_no_progress: int | None = None  # STOP forced after this many steps without progress (25)
+    relative_cap: float | None = None  # cap at this multiple of the reference length in FORWARD steps
+    success_radius: float = M.SUCCESS_RADIUS  # [m] SR, OSR, SPL and nDTW's threshold (see metrics.py)
+    render_mode: str | None = None  # None or "rgb_array" (the egocentric view)
+
+    def __post_init__(self):
+        if self.style not in STYLES:
+            raise ConfigError(f"style must be one of {', '.join(STYLES)}; got {self.style!r}")
+        check_split(self.split)
+        CommandConfig(turn_deg=float(self.turn_deg))
+        if self.image_size <= 0 or self.image_size % 28:
+            raise ConfigError(
+                f"image_size must be a positive multiple of 28 (Qwen2.5-VL's merged patch); got {self.image_size}"
+            )
+        if not self.cameras or any(c not in C.NAV_CAMERAS for c in self.cameras):
+            raise ConfigError(f"cameras must be a non-empty subset of {C.NAV_CAMERAS}; got {self.cameras}")
+        if self.max_steps <= 0:
+            raise ConfigError(f"max_steps must be positive; got {self.max_steps}")
+        for name in ("force_stop_after", "stop_after_no_progress"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise ConfigError(f"{name} must be None or positive; got {value}")
+        if self.relative_cap is not None and not self.relative_cap >= 1:
+            raise ConfigError(f"relative_cap must be None or >= 1 (a multiple of the reference); got "
+                              f"{self.relative_cap}")  # fmt: skip
+        if not self.success_radius > 0:
+            raise ConfigError(f"success_radius must be positive [m]; got {self.success_radius}")
+        if self.render_mode not in (None, "rgb_array"):
+            raise ConfigError(f"render_mode must be None or 'rgb_array'; got {self.render_mode!r}")
+
+
+@dataclass
+class NavTask:
+    """The current episode: its sampled episode and its instruction (`layout` of the env, as Bridge's)."""
+
+    episode: NavEpisode
+    language: Instruction
+
+    @property
+    def instruction(self) -> str:
+        return self.language.text
+
+
+@dataclass
+class _Track:
+    """Per-episode quantities the metrics need."""
+
+    steps: int = 0
+    cap: int = 0
+    path_length: float = 0.0
+    last_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    distance: float = math.inf
+    best_distance: float = math.inf
+    last_progress_step: int = 0
+    oracle: bool = False
+    stopped: bool = False
+    forced_stop: bool = False
+    collisions: int = 0
+    diverged: bool = False
+    command: str | None = None
+    dtw: M.DTWAccumulator | None = None
+    reference: np.ndarray = field(default_factory=lambda: np.zeros((1, 2)))
+
+
+class NavEnv(gym.Env):
+    """Instruction-following navigation with the 11-dim unified action; manipulation dims are ignored."""
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 2}
+    task_type = C.TASK_NAVI
+
+    def __init__(self, **kwargs):
+        self.config = NavEnvConfig(**kwargs)
+        self.render_mode = self.config.render_mode
+        self.commands = CommandConfig(turn_deg=float(self.config.turn_deg))
+        self.controller = CommandController(self.commands)
+        self.world: World | None = None
+        self.model: mujoco.MjModel | None = None
+        self.data: mujoco.MjData | None = None
+        self._renderer: mujoco.Renderer | None = None
+        self.layout: NavTask | None = None
+        self.episode_seed: int | None = None
+        self._field: np.ndarray | None = None
+        self._track = _Track()
+        size = self.config.image_size
+        self.action_space = gym.spaces.Box(C.ACTION_LOW, C.ACTION_HIGH, dtype=np.float32)
+        self.observation_space = gym.spaces.Dict(
+            {
+                C.OBS_IMAGES: gym.spaces.Dict(
+                    {cam: gym.spaces.Box(0, 255, (size, size, 3), np.uint8) for cam in self.config.cameras}
+                ),
+                C.OBS_INSTRUCTION: gym.spaces.Text(C.MAX_INSTRUCTION_LEN, charset=C.INSTRUCTION_CHARSET),
+                C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
+                C.OBS_TASK: gym.spaces.Text(4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))),
+            }
+        )
+
+    # --- gymnasium API ----------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31 - 1))
+        world, episode = sample_episode(self.config.split, self.episode_seed)
+        self._set_world(world)
+        language = write_instruction(self.config.style, world, episode, self.episode_seed)
+        self.layout = NavTask(episode, language)
+        self._field = world.grid.distance_field(episode.goal)
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        x, y, yaw = episode.start
+        d.qpos[self._qadr : self._qadr + 7] = (x, y, self._z0, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))
+        mujoco.mj_forward(m, d)
+        xy = np.array([x, y])
+        reference = M.resample(episode.reference_path)
+        cap = self.config.max_steps
+        if self.config.relative_cap is not None:
+            cap = min(cap, math.ceil(self.config.relative_cap * episode.reference_length / self.commands.forward))
+        self._track = _Track(cap=cap, last_xy=xy, reference=reference, dtw=M.DTWAccumulator(reference))
+        self._update_metrics(xy)
+        return self._observation(), self._info()
+
+    def step(self, action):
+        action = self._validate(action)
+        command = int(np.argmax(action[C.NAV_SLICE]))
+        track = self._track
+        track.command = C.NAV_COMMANDS[command]
+        if command == C.NAV_STOP_INDEX:
+            track.stopped = True
+        else:
+            self._execute(command)
+        track.steps += 1
+        x, y, _ = self.pose()
+        xy = np.array([x, y])
+        track.path_length += float(np.linalg.norm(xy - track.last_xy))
+        track.last_xy = xy
+        self._update_metrics(xy)
+        if not track.stopped:
+            cfg = self.config
+            no_progress = cfg.stop_after_no_progress is not None and (
+                track.steps - track.last_progress_step >= cfg.stop_after_no_progress
+            )
+            forced = cfg.force_stop_after is not None and track.steps >= cfg.force_stop_after
+            if no_progress or forced:
+                track.stopped = track.forced_stop = True
+        terminated = track.stopped or track.diverged
+        truncated = not terminated and track.steps >= track.cap
+        info = self._info(done=terminated or truncated)
+        return self._observation(), float(info[C.INFO_SUCCESS]), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._render(C.CAM_EGO)
+        return None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- the world ---------------------------------------------------------------------------------------
+    def _set_world(self, world: World) -> None:
+        if world is self.world:
+            return
+        self.close()
+        self.world = world
+        self.model = world.model
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._qadr = m.joint("base_free").qposadr[0]
+        self._dadr = m.joint("base_free").dofadr[0]
+        self._z0 = float(m.body(BASE_BODY).pos[2])
+        self._wheel_act = [m.actuator(w).id for w in WHEELS]
+
+    def pose(self) -> tuple[float, float, float]:
+        """The base's x [m], y [m] and heading [rad], world frame (privileged truth for experts and VQA)."""
+        q = self.data.qpos
+        a = self._qadr
+        return float(q[a]), float(q[a + 1]), yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6]))
+
+    def distance_to_goal(self, xy=None) -> float:
+        """Geodesic distance [m] from `xy` (default: the base) to the goal."""
+        if xy is None:
+            xy = self.pose()[:2]
+        return self.world.grid.geodesic(self._field, xy)
+
+    @property
+    def goal_field(self) -> np.ndarray:
+        """Geodesic distance [m] of every grid cell to the episode's goal (inf where unreachable)."""
+        return self._field
+
+    # --- one command on the dynamics ------------------------------------------------------------------
+    def _execute(self, command: int) -> None:
+        m, d = self.model, self.data
+        ctrl = self.controller
+        left, right = self._wheel_act
+        a = self._qadr
+        q = d.qpos
+        warnings_before = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
+        ctrl.start(command, *self.pose())
+        dt = PHYSICS_DT * CONTROL_DECIMATION
+        while not ctrl.done:
+            w_left, w_right = ctrl.update(float(q[a]), float(q[a + 1]),
+                                          yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6])), dt)  # fmt: skip
+            d.ctrl[left], d.ctrl[right] = w_left, w_right
+            mujoco.mj_step(m, d, CONTROL_DECIMATION)
+        d.ctrl[left] = d.ctrl[right] = 0.0
+        v = d.qvel
+        b = self._dadr
+        for _ in range(SETTLE_MAX_STEPS // CONTROL_DECIMATION):  # come to rest before the observation
+            if abs(v[b]) + abs(v[b + 1]) < REST_SPEED and abs(v[b + 5]) < 2 * REST_SPEED:
+                break
+            mujoco.mj_step(m, d, CONTROL_DECIMATION)
+        mujoco.mj_forward(m, d)  # kinematics of the final state: observation, metrics and mj_getState agree
+        self._track.collisions += ctrl.stalled
+        warnings_after = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
+        if warnings_after != warnings_before or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            self._track.diverged = True
+
+    def _validate(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (C.ACTION_DIM,):
+            raise ActionError(
+                f"action must have shape ({C.ACTION_DIM},) (the unified action "
+                f"{', '.join(C.ACTION_NAMES)}); got shape {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            bad = [C.ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
+            raise ActionError(f"action has non-finite values in {bad}; rejected before reaching the simulator")
+        return np.clip(a, C.ACTION_LOW, C.ACTION_HIGH)
+
+    # --- observation, metrics ---------------------------------------------------------------------------
+    def physics_state(self) -> np.ndarray:
+        """The full physics state (`mj_getState`, FULLPHYSICS): what a replay restores.  (n,) float64"""
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        out = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, out, spec)
+        return out
+
+    def state(self) -> np.ndarray:
+        """The state vector: zeros for navigation (contracts.py: VLN-CE agents get no pose)."""
+        return np.zeros(C.STATE_DIM, dtype=np.float32)
+
+    def _observation(self) -> dict:
+        return {
+            C.OBS_IMAGES: {cam: self._render(cam) for cam in self.config.cameras},
+            C.OBS_INSTRUCTION: self.layout.instruction,
+            C.OBS_STATE: self.state(),
+            C.OBS_TASK: C.TASK_NAVI,
+        }
+
+    def _render(self, camera: str) -> np.ndarray:
+        if self._renderer is None:
+            try:
+                self._renderer = mujoco.Renderer(self.model, self.config.image_size, self.config.image_size)
+            except Exception as exc:  # mujoco raises a FatalError or RuntimeError of its own kind
+                raise render_error(exc) from exc
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        self._renderer.update_scene(self.data, camera=camera)
+        return self._renderer.render()
+
+    def _update_metrics(self, xy: np.ndarray) -> None:
+        track = self._track
+        track.distance = self.distance_to_goal(xy)
+        track.oracle |= track.distance <= self.config.success_radius
+        if track.distance < track.best_distance - PROGRESS_EPS:
+            track.best_distance = track.distance
+            track.last_progress_step = track.steps
+        track.dtw.add(xy)
+
+    def _info(self, done: bool = False) -> dict:
+        track, episode = self._track, self.layout.episode
+        radius = self.config.success_radius
+        success = done and not track.diverged and M.success(track.distance, radius)
+        ndtw = track.dtw.ndtw(radius)
+        failure = None
+        if track.diverged:
+            failure = C.FAIL_DIVERGED
+        elif done and not success:
+            failure = C.FAIL_NOT_AT_GOAL
+        return {
+            C.INFO_SUCCESS: bool(success),
+            C.INFO_DISTANCE_TO_GOAL: float(track.distance),
+            C.INFO_ORACLE_SUCCESS: bool(track.oracle),
+            C.INFO_PATH_LENGTH: float(track.path_length),
+            C.INFO_SPL: M.spl(success, episode.reference_length, track.path_length),
+            C.INFO_NDTW: ndtw,
+            C.INFO_SDTW: float(success) * ndtw,
+            C.INFO_REFERENCE_LENGTH: float(episode.reference_length),
+            C.INFO_STOPPED: bool(track.stopped),
+            "forced_stop": bool(track.forced_stop),
+            C.INFO_COLLISIONS: int(track.collisions),
+            C.INFO_COMMAND: track.command,
+            C.INFO_ELAPSED_STEPS: track.steps,
+            C.INFO_FAILURE_REASON: failure,
+            C.INFO_EPISODE_SEED: self.episode_seed,
+            C.INFO_CONFIG_INDEX: None,
+            C.INFO_INSTRUCTION: self.layout.instruction,
+            "room": self.current_room_type(),
+        }
+
+    def current_room_type(self) -> str | None:
+        room = self.world.house.room_at(self.pose()[:2])
+        return None if room is None else self.world.house.rooms[room].type
+
+    def layout_dict(self) -> dict:
+        """The episode's scene description (JSON-able): env config, episode seed, the house's generator
+        output and the episode (start, goal, reference path), enough to rebuild and replay it."""
+        return {
+            "config": asdict(self.config),
+            "episode_seed": self.episode_seed,
+            "house": self.world.house.to_dict() if self.world else None,
+            "episode": self.layout.episode.to_dict() if self.layout else None,
+            "instruction": self.layout.instruction if self.layout else "",
+            "mentions": self.layout.language.mentions() if self.layout else [],
+        }
