@@ -25,11 +25,15 @@ class EvalConfig:
 
     policy: tuple[str, ...] = ("expert",)  # policies to roll out; the first is the one under evaluation
     suite: str = "bridge"  # a suite in onevla.sim.suites.SUITES
-    split: str = "benchmark"  # benchmark: the 24 fixed configurations per task; train: drawn layouts
+    # None: the suite's default. Bridge: benchmark (the 24 fixed configurations per task) or train (drawn
+    # layouts); navigation (r2r, rxr): val_unseen (default), val_seen or train.
+    split: str | None = None
     episodes: int = N_BENCHMARK  # episodes per task; on the benchmark split episode i is configuration i % 24
     tasks: tuple[str, ...] = ()  # restrict to these tasks (env ids or task names); empty: the whole suite
     randomization: str = "full"  # randomisation level on the train split (none | low | full)
-    max_steps: int = C.MANI_MAX_STEPS  # episode cap (120, the OneVLA release; SimplerEnv uses 60)
+    # episode cap; None: the suite's (bridge 120 as the OneVLA release, SimplerEnv uses 60; navigation 500)
+    max_steps: int | None = None
+    turn_deg: float = 15.0  # [deg] navigation suites: the TURN angle (15, or 30 as the OneVLA release)
     image_size: int = 112  # [px] rendered observation size
     seed: int = 0  # episode i of every task uses seed + i
     media: int = 0  # the first `media` episodes of each policy and task also go to out/media/ as HTML pages
@@ -41,7 +45,11 @@ class EvalConfig:
         for name in self.policy:
             if name not in POLICIES:
                 raise ConfigError(f"unknown policy {name!r}; valid policies: {', '.join(POLICIES)}")
-        get_suite(self.suite)
+        suite = get_suite(self.suite)
+        if self.split is None:  # resolved here, so config.json records the split and cap actually used
+            object.__setattr__(self, "split", suite.eval_split)
+        if self.max_steps is None:
+            object.__setattr__(self, "max_steps", suite.max_steps)
         if self.episodes <= 0:
             raise ConfigError(f"episodes must be positive; got {self.episodes}")
         if self.media < 0:
@@ -59,12 +67,7 @@ class EvalConfig:
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of every env of the run, validated by the env's own config."""
-        from onevla.sim.bridge_env import BridgeEnvConfig
-
-        kwargs = {"split": self.split, "randomization": self.randomization, "image_size": self.image_size,
-                  "max_steps": self.max_steps}  # fmt: skip
-        BridgeEnvConfig(**kwargs)
-        return kwargs
+        return get_suite(self.suite).env_kwargs(self)
 
     def env_ids(self) -> list[str]:
         return list(get_suite(self.suite).select(self.tasks))
@@ -89,7 +92,7 @@ def code_revision() -> str:
 
 # Fields that decide what an episode is: a rerun into the same directory must keep them, or its finished
 # episodes (keyed by policy, env id and seed) would be counted under settings they were not run with.
-EPISODE_FIELDS = ("suite", "split", "randomization", "max_steps", "image_size")
+EPISODE_FIELDS = ("suite", "split", "randomization", "max_steps", "image_size", "turn_deg")
 
 
 def _check_same_settings(path: Path, config: EvalConfig) -> None:
@@ -97,7 +100,7 @@ def _check_same_settings(path: Path, config: EvalConfig) -> None:
         return
     previous = json.loads(path.read_text())
     for name in EPISODE_FIELDS:
-        if previous.get(name) != getattr(config, name):
+        if name in previous and previous[name] != getattr(config, name):
             raise ConfigError(
                 f"{path.parent} holds episodes run with {name}={previous.get(name)!r}, not "
                 f"{getattr(config, name)!r}; use another --out, or the same {name} to resume"
@@ -138,7 +141,7 @@ def evaluate(config: EvalConfig) -> dict:
                 todo = [s for s in seeds if (name, env_id, s) not in done]
                 for seed in todo:
                     states = [] if seed < config.seed + config.media else None
-                    result = run_episode(env, policy, seed, states=states)
+                    result = run_episode(env, policy, seed, states=states, suite=get_suite(config.suite))
                     if states is not None:
                         _write_media(out, env, name, env_id, seed, states)
                     log.append({"policy": name, "env_id": env_id, "split": config.split, **result})
@@ -167,7 +170,7 @@ def evaluate(config: EvalConfig) -> dict:
         "code_revision": code_revision(),
         "wall_time_s": round(time.perf_counter() - started, 1),
     }
-    summary = summarize(results, list(config.policy), env_ids, meta)
+    summary = summarize(results, list(config.policy), env_ids, meta, get_suite(config.suite))
     table = write_summary(out, summary)
     print("\n" + table)
     return summary

@@ -11,6 +11,7 @@ import numpy as np
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
+from onevla.sim.suites import SUITES, suite_of
 
 
 class Policy(Protocol):
@@ -24,16 +25,21 @@ class Policy(Protocol):
 
 
 class ExpertPolicy:
-    """The scripted expert, unperturbed."""
+    """The suite's privileged expert, unperturbed (Bridge's scripted expert, the navigation suites'
+    shortest-path expert)."""
 
     name = "expert"
 
     def __init__(self):
-        self._expert: BridgeExpert | None = None
+        self._expert = None
 
     def reset(self, env, seed: int) -> None:
         if self._expert is None or self._expert.env is not env:
-            self._expert = BridgeExpert(env, ExpertConfig())
+            spec = getattr(env, "spec", None)
+            if spec is None or spec.id in SUITES["bridge"].env_ids:
+                self._expert = BridgeExpert(env, ExpertConfig())
+            else:
+                self._expert = suite_of(spec.id).make_expert(env, 0.0, 0.0)
         self._expert.reset(seed)
 
     def act(self, obs: dict) -> np.ndarray:

@@ -73,13 +73,39 @@ class EpisodeLog:
         os.replace(tmp, self.path)
 
 
-def summarize_task(results: list[dict]) -> dict:
-    """Metrics of one policy on one task from its episode results."""
+# Navigation (VLN-CE): rates of the boolean results and means of the numeric ones, in the table's order.
+NAV_RATE_KEYS = {C.INFO_SUCCESS: "success_rate", C.INFO_ORACLE_SUCCESS: "oracle_success_rate"}
+NAV_MEAN_KEYS = {  # result key -> summary key
+    C.INFO_PATH_LENGTH: "tl", C.INFO_DISTANCE_TO_GOAL: "ne", C.INFO_SPL: "spl", C.INFO_NDTW: "ndtw",
+    C.INFO_SDTW: "sdtw", C.INFO_REFERENCE_LENGTH: "reference_length", C.INFO_COLLISIONS: "collisions",
+}  # fmt: skip
+NAV_COLUMNS = (  # (column, summary key, unit)
+    ("TL", "tl", "m"),
+    ("NE", "ne", "m"),
+    ("OSR", "oracle_success_rate", "%"),
+    ("SR", "success_rate", "%"),
+    ("SPL", "spl", "%"),
+    ("nDTW", "ndtw", "%"),
+    ("SDTW", "sdtw", "%"),
+)
+
+
+def _is_nav(suite) -> bool:
+    return suite is not None and suite.task_type == C.TASK_NAVI
+
+
+def summarize_task(results: list[dict], suite=None) -> dict:
+    """Metrics of one policy on one task from its episode results (`suite`: a sim.suites.Suite; None is
+    Bridge's keys)."""
     n = len(results)
     out: dict = {"episodes": n}
-    for key, name in RATE_KEYS.items():
+    rate_keys = NAV_RATE_KEYS if _is_nav(suite) else RATE_KEYS
+    for key, name in rate_keys.items():
         k = sum(bool(r[key]) for r in results)
         out[name] = k / n if n else 0.0
+    if _is_nav(suite):
+        for key, name in NAV_MEAN_KEYS.items():
+            out[name] = sum(float(r[key]) for r in results) / n if n else 0.0
     out["success_ci95"] = list(wilson_interval(sum(bool(r[C.INFO_SUCCESS]) for r in results), n))
     out["mean_steps"] = sum(r["steps"] for r in results) / n if n else 0.0
     reasons: dict[str, int] = {}
@@ -91,21 +117,44 @@ def summarize_task(results: list[dict]) -> dict:
     return out
 
 
-def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta: dict) -> dict:
+def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta: dict, suite=None) -> dict:
     """The summary JSON: per policy, per task, and the average over tasks."""
     by_policy = {}
+    names = [*NAV_RATE_KEYS.values(), *NAV_MEAN_KEYS.values()] if _is_nav(suite) else list(RATE_KEYS.values())
     for policy in policies:
         tasks = {}
         for env_id in env_ids:
             rs = [r for r in results if r["policy"] == policy and r["env_id"] == env_id]
-            tasks[env_id] = summarize_task(sorted(rs, key=lambda r: r["seed"]))
-        average = {name: sum(t[name] for t in tasks.values()) / len(tasks) for name in RATE_KEYS.values()}
+            tasks[env_id] = summarize_task(sorted(rs, key=lambda r: r["seed"]), suite)
+        average = {name: sum(t[name] for t in tasks.values()) / len(tasks) for name in names}
         by_policy[policy] = {"tasks": tasks, "average": average}
-    return {"tasks": by_policy[policies[0]]["tasks"], "policies": by_policy, **meta}
+    extra = {"task_type": suite.task_type} if suite is not None else {}
+    return {"tasks": by_policy[policies[0]]["tasks"], "policies": by_policy, **meta, **extra}
+
+
+def nav_markdown_table(summary: dict) -> str:
+    """Navigation as in the paper's Table 1 (R2R-CE / RxR-CE columns): a row per policy and env."""
+    rows = [f"**Navigation** ({summary.get('suite', '')}, {summary.get('split', '')} split)", "",
+            "| Policy | Env | " + " | ".join(c for c, _, _ in NAV_COLUMNS) + " | n |",
+            "|---|---|" + "---|" * (len(NAV_COLUMNS) + 1)]  # fmt: skip
+    for name, p in summary["policies"].items():
+        for env_id, t in p["tasks"].items():
+            cells = [
+                f"{t[key]:.2f}" if unit == "m" else f"{100 * t[key]:.1f}" for _, key, unit in NAV_COLUMNS
+            ]
+            rows.append(f"| {name} | {task_name(env_id)} | " + " | ".join(cells) + f" | {t['episodes']} |")
+    note = (
+        "TL (trajectory length) and NE (navigation error, geodesic) in metres; OSR, SR, SPL, nDTW, SDTW "
+        "in %, VLN-CE's definitions (sim/nav/metrics.py), success radius as configured in the env."
+    )
+    return "\n".join(rows) + "\n\n" + note + "\n"
 
 
 def markdown_tables(summary: dict) -> str:
-    """Success rates as in the paper's Table 1, then grasp and released-success rates."""
+    """Success rates as in the paper's Table 1, then grasp and released-success rates (navigation: the
+    VLN-CE columns)."""
+    if summary.get("task_type") == C.TASK_NAVI:
+        return nav_markdown_table(summary)
     policies = summary["policies"]
     env_ids = list(next(iter(policies.values()))["tasks"])
     header = "| Policy | " + " | ".join(task_name(e) for e in env_ids) + " | Average |"

@@ -14,13 +14,18 @@ RESULT_METRICS = (
 )
 
 
-def run_episode(env, policy, seed: int, options: dict | None = None, states: list | None = None) -> dict:
+def run_episode(env, policy, seed: int, options: dict | None = None, states: list | None = None,
+                suite=None) -> dict:  # fmt: skip
     """Roll `policy` out in `env` from `reset(seed=seed)` until termination or truncation.
 
     Success is judged at the last step (SimplerEnv's protocol). A policy action with NaN or Inf ends the
     episode as failed with reason "nan_action" without stepping the simulator. When `states` is a list, the
     full physics state (`mj_getState`) of every frame, the first included, is appended to it (for media).
+    `suite` (a sim.suites.Suite, default Bridge's keys) names the final-step info keys copied into the result:
+    its flags as booleans, its values (navigation metrics) as numbers.
     """
+    flags = suite.result_flags if suite is not None else RESULT_METRICS
+    values = suite.result_values if suite is not None else ()
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(env.unwrapped, seed)
     record = (lambda: states.append(env.unwrapped.physics_state())) if states is not None else (lambda: None)
@@ -36,15 +41,20 @@ def run_episode(env, policy, seed: int, options: dict | None = None, states: lis
         steps += 1
         record()
     failure = failure or info[C.INFO_FAILURE_REASON]
-    result = {key: bool(info[key]) for key in RESULT_METRICS}
+    result = {key: bool(info[key]) for key in flags}
+    result.update({key: float(info[key]) for key in values})
     if failure is not None:
-        result[C.INFO_SUCCESS] = result[C.INFO_RELEASED_SUCCESS] = False
-    return {
+        for key in (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_SPL, C.INFO_SDTW):
+            if key in result:
+                result[key] = False if key in flags else 0.0
+    out = {
         "seed": int(seed),
         C.INFO_CONFIG_INDEX: info[C.INFO_CONFIG_INDEX],
         C.INFO_INSTRUCTION: info[C.INFO_INSTRUCTION],
         **result,
         "steps": steps,
-        C.INFO_IK_FAILURES: int(info[C.INFO_IK_FAILURES]),
         C.INFO_FAILURE_REASON: failure or (None if result[C.INFO_SUCCESS] else C.FAIL_NOT_ON_TARGET),
     }
+    if C.INFO_IK_FAILURES in info:
+        out[C.INFO_IK_FAILURES] = int(info[C.INFO_IK_FAILURES])
+    return out

@@ -8,6 +8,9 @@ Importing this module registers them (idempotently), so either `import onevla.si
 from onevla.sim.tasks import TASKS
 
 BRIDGE_ENTRY_POINT = "onevla.sim.bridge_env:BridgeEnv"
+NAV_ENTRY_POINT = "onevla.sim.nav.nav_env:NavEnv"
+# Navigation: one env per instruction style (DESIGN.md 3.4); split and turn angle are keyword options.
+NAV_ENV_IDS = {"OneVLA/Nav-R2R-v0": "r2r", "OneVLA/Nav-RxR-v0": "rxr"}  # env id -> style
 
 
 def bridge_env_ids() -> dict[str, str]:
@@ -28,6 +31,10 @@ def register_envs() -> None:
                 max_episode_steps=None,
                 disable_env_checker=True,
             )
+    for env_id, style in NAV_ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(env_id, entry_point=NAV_ENTRY_POINT, kwargs={"style": style}, max_episode_steps=None,
+                         disable_env_checker=True)  # fmt: skip
 
 
 register_envs()

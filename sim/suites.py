@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onevla.sim import contracts as C
-from onevla.sim.registration import bridge_env_ids
+from onevla.sim.registration import NAV_ENV_IDS, bridge_env_ids
 
 
 @dataclass(frozen=True)
@@ -21,8 +21,26 @@ class Suite:
     env_ids: tuple[str, ...]
     fps: int  # [Hz] control rate: the dataset's fps
     native_action_dim: int  # size of the expert's action in its own space
-    make_expert: Callable  # (unwrapped env, noise_pos [m], noise_rot [rad]) -> expert: reset(seed), act(obs)
+    make_expert: Callable  # (unwrapped env, noise_pos [m], noise_rot [rad], p_random) -> expert: reset, act
     native_action: Callable  # expert step -> (native_action_dim,) float32
+    # How eval and generate configure the suite's envs: which of their fields become env keyword arguments,
+    # the env's config class that checks them, and the defaults where those fields are left unset (None).
+    env_fields: tuple[str, ...] = ("split", "randomization", "image_size", "max_steps")
+    check_env_kwargs: Callable | None = None  # kwargs -> None, raising ConfigError (the env config's checks)
+    eval_split: str = "benchmark"  # `onevla eval`'s default split
+    max_steps: int = C.MANI_MAX_STEPS  # default episode cap
+    # Final-step info keys of an episode result: booleans (rates) and numbers (means) (eval/rollout.py).
+    result_flags: tuple[str, ...] = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER,
+                                     C.INFO_MOVED_CORRECT, C.INFO_MOVED_WRONG)  # fmt: skip
+    result_values: tuple[str, ...] = ()
+
+    def env_kwargs(self, config) -> dict:
+        """The env keyword arguments of an eval or generate `config` (its fields named in env_fields),
+        checked by the env's own config."""
+        kwargs = {name: getattr(config, name) for name in self.env_fields}
+        if self.check_env_kwargs is not None:
+            self.check_env_kwargs(kwargs)
+        return kwargs
 
     def select(self, tasks: tuple[str, ...] = ()) -> tuple[str, ...]:
         """The env ids named by `tasks` (env ids or task names), in the order given; all of them if empty."""
@@ -44,10 +62,61 @@ def task_name(env_id: str) -> str:
     return env_id.split("/")[-1].split("-", 1)[-1].rsplit("-v", 1)[0]
 
 
-def _bridge_expert(env, noise_pos: float, noise_rot: float):
+def _bridge_expert(env, noise_pos: float, noise_rot: float, p_random: float = 0.0):
     from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
 
     return BridgeExpert(env, ExpertConfig(noise_pos=noise_pos, noise_rot=noise_rot))
+
+
+def _check_bridge_kwargs(kwargs: dict) -> None:
+    from onevla.sim.bridge_env import BridgeEnvConfig
+
+    BridgeEnvConfig(**kwargs)
+
+
+def _nav_expert(env, noise_pos: float = 0.0, noise_rot: float = 0.0, p_random: float = 0.0):
+    """The shortest-path expert; its perturbation is a random command with probability p_random."""
+    from onevla.sim.nav.expert import NavExpert, NavExpertConfig
+
+    return NavExpert(env, NavExpertConfig(p_random=p_random))
+
+
+def _nav_native(step) -> np.ndarray:
+    """The expert's own action: the index of its clean command (contracts.NAV_COMMANDS)."""
+    return np.array([step.command], dtype=np.float32)
+
+
+def _check_nav_kwargs(kwargs: dict) -> None:
+    from onevla.sim.nav.nav_env import NavEnvConfig
+
+    NavEnvConfig(**kwargs)
+
+
+def _nav_suite(name: str) -> Suite:
+    return Suite(
+        name=name,
+        robot="diffdrive",
+        task_type=C.TASK_NAVI,
+        env_ids=tuple(e for e, style in NAV_ENV_IDS.items() if style == name),
+        fps=1,  # one frame per discrete command (each lasts 0.2-0.9 s on the dynamics)
+        native_action_dim=1,
+        make_expert=_nav_expert,
+        native_action=_nav_native,
+        env_fields=("split", "image_size", "max_steps", "turn_deg"),
+        check_env_kwargs=_check_nav_kwargs,
+        eval_split="val_unseen",
+        max_steps=C.NAV_MAX_STEPS,
+        result_flags=(C.INFO_SUCCESS, C.INFO_ORACLE_SUCCESS),
+        result_values=(
+            C.INFO_DISTANCE_TO_GOAL,
+            C.INFO_PATH_LENGTH,
+            C.INFO_SPL,
+            C.INFO_NDTW,
+            C.INFO_SDTW,
+            C.INFO_REFERENCE_LENGTH,
+            C.INFO_COLLISIONS,
+        ),
+    )
 
 
 def _bridge_native(step) -> np.ndarray:
@@ -65,8 +134,21 @@ SUITES: dict[str, Suite] = {
         native_action_dim=C.MANI_SLICE.stop - C.MANI_SLICE.start,
         make_expert=_bridge_expert,
         native_action=_bridge_native,
+        check_env_kwargs=_check_bridge_kwargs,
     ),
+    "r2r": _nav_suite("r2r"),
+    "rxr": _nav_suite("rxr"),
 }
+
+
+def suite_of(env_id: str) -> Suite:
+    """The suite an env id belongs to."""
+    from onevla.errors import ConfigError
+
+    for suite in SUITES.values():
+        if env_id in suite.env_ids:
+            return suite
+    raise ConfigError(f"env id {env_id!r} is in no suite; suites: {', '.join(SUITES)}")
 
 
 def get_suite(name: str) -> Suite:

@@ -44,26 +44,34 @@ class GenerateConfig:
     episodes: int = 50  # attempts per task (seeds seed .. seed + episodes - 1); failures are not written
     workers: int = 1  # recording processes (spawned); 1 records in this process
     seed: int = 0  # first episode seed
-    out: str = "runs/data/bridge"  # dataset root
-    split: str = "train"  # env split to record from (train: drawn layouts; benchmark: the fixed 24)
-    randomization: str = "full"  # none | low | full
+    out: str | None = None  # dataset root; None: runs/data/<suite>
+    # env split to record from (bridge: train | benchmark; navigation: train | val_seen | val_unseen)
+    split: str = "train"
+    randomization: str = "full"  # bridge: none | low | full
     image_size: int = 112  # [px] a multiple of 28
-    max_steps: int = C.MANI_MAX_STEPS  # env cap in control steps
-    noise_pos: float = 0.01  # [m] DART noise std on executed translations (labels stay clean)
-    noise_rot: float = 0.0  # [rad] DART noise std on executed rotations
+    max_steps: int | None = None  # env cap in control steps; None: the suite's (bridge 120, navigation 500)
+    noise_pos: float = 0.01  # [m] bridge: DART noise std on executed translations (labels stay clean)
+    noise_rot: float = 0.0  # [rad] bridge: DART noise std on executed rotations
+    p_random: float = 0.1  # navigation: probability of executing a random command (labels stay clean)
+    turn_deg: float = 15.0  # [deg] navigation: the TURN angle (15, or 30 as the OneVLA release)
     frames_after_done: int = 2  # frames kept once the expert is done (its terminal, zero-delta labels)
     vqa_per_frame: int = 1  # VQA items drawn per recorded frame (0: none)
     progress: bool = True  # show a progress bar (episodes/s and ETA) on stderr
 
     def __post_init__(self):
-        get_suite(self.suite).select(self.tasks)
+        suite = get_suite(self.suite)
+        suite.select(self.tasks)
+        if self.out is None:  # resolved here, so meta/generation.json records what was used
+            object.__setattr__(self, "out", f"runs/data/{self.suite}")
+        if self.max_steps is None:
+            object.__setattr__(self, "max_steps", suite.max_steps)
         if self.episodes <= 0:
             raise ConfigError(f"episodes must be positive; got {self.episodes}")
         if self.workers <= 0:
             raise ConfigError(f"workers must be positive; got {self.workers}")
-        from onevla.sim.bridge_env import BridgeEnvConfig
-
-        BridgeEnvConfig(**self.env_kwargs())  # split, randomization, image_size, max_steps: the env's checks
+        self.env_kwargs()  # split, image_size, max_steps, ...: the env's own checks
+        if not 0 <= self.p_random < 1:
+            raise ConfigError(f"p_random must be in [0, 1); got {self.p_random}")
         for name in ("noise_pos", "noise_rot", "frames_after_done", "vqa_per_frame"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
@@ -79,8 +87,7 @@ class GenerateConfig:
         return [(env_id, self.seed + i) for env_id in env_ids for i in range(self.episodes)]
 
     def env_kwargs(self) -> dict:
-        return {"split": self.split, "randomization": self.randomization, "image_size": self.image_size,
-                "max_steps": self.max_steps}  # fmt: skip
+        return get_suite(self.suite).env_kwargs(self)
 
 
 def dataset_spec(config: GenerateConfig) -> S.DatasetSpec:
@@ -124,7 +131,7 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     env = _ENVS[key]
     base = env.unwrapped
     obs, info = env.reset(seed=seed)
-    expert = suite.make_expert(base, config.noise_pos, config.noise_rot)
+    expert = suite.make_expert(base, config.noise_pos, config.noise_rot, p_random=config.p_random)
     expert.reset(seed)
     rng = np.random.default_rng([seed, 31337])
     frames, vqa = [], []
@@ -155,8 +162,11 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
             "ok": False,
             "reason": info[C.INFO_FAILURE_REASON] or f"{C.FAIL_NOT_ON_TARGET} ({step.phase})",
         }
-    keys = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER, C.INFO_MOVED_CORRECT,
-            C.INFO_IK_FAILURES, C.INFO_ELAPSED_STEPS)  # fmt: skip
+    if suite.task_type == C.TASK_NAVI:
+        keys = (*suite.result_flags, *suite.result_values, C.INFO_ELAPSED_STEPS)
+    else:
+        keys = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER, C.INFO_MOVED_CORRECT,
+                C.INFO_IK_FAILURES, C.INFO_ELAPSED_STEPS)  # fmt: skip
     metrics = {k: info[k] for k in keys}
     meta = {S.EP_SEED: seed, S.EP_SUITE: suite.name, S.EP_ENV_ID: env_id, S.EP_SPLIT: config.split,
             S.EP_SCENE: base.layout_dict(), S.EP_METRICS: metrics}  # fmt: skip
@@ -231,7 +241,8 @@ def _check_same_recording(previous: dict | None, config: GenerateConfig, sidecar
     if previous is None:
         return
     current = json.loads(json.dumps(dataclasses.asdict(config)))
-    differ = [k for k in current if k not in _RUN_FIELDS and previous.get(k) != current[k]]
+    # A field the previous run did not have (added since) was at its default then.
+    differ = [k for k in current if k not in _RUN_FIELDS and k in previous and previous[k] != current[k]]
     if differ:
         was = ", ".join(f"{k}={previous.get(k)!r}" for k in differ)
         raise ConfigError(f"{sidecar.parent.parent} was recorded with {was}; rerun with those settings to "

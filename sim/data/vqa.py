@@ -66,10 +66,9 @@ class VQAItem:
     answer: str  # short: "yes"/"no", a colour word, a number with unit ("about 7 cm"), an object name
 
     def __post_init__(self):
-        if self.question_type not in VQA_TYPES:
-            raise DataError(
-                f"unknown VQA question type {self.question_type!r}; types: {', '.join(VQA_TYPES)}"
-            )
+        types = {**VQA_TYPES, **_nav_types()}
+        if self.question_type not in types:
+            raise DataError(f"unknown VQA question type {self.question_type!r}; types: {', '.join(types)}")
         if not self.question.endswith("?") or not self.answer:
             raise DataError(f"a VQA item needs a question ending in '?' and an answer; got {self!r}")
 
@@ -334,19 +333,32 @@ VQA_TYPES: dict[str, Callable[[BridgeEnv, np.random.Generator], VQAItem | None]]
 }
 
 
+def _nav_types() -> dict:
+    """The navigation envs' question types (sim/nav/vqa.py), imported on first use."""
+    from onevla.sim.nav.vqa import NAV_VQA_TYPES
+
+    return NAV_VQA_TYPES
+
+
+def vqa_types_for(env) -> dict:
+    """The question-type registry of an env: the navigation one for a navigation env, else Bridge's."""
+    return _nav_types() if getattr(env.unwrapped, "task_type", C.TASK_MANI) == C.TASK_NAVI else VQA_TYPES
+
+
 def questions_for_frame(env, rng: np.random.Generator, n: int | None = None) -> list[VQAItem]:
     """Questions about the env's current frame. `n=None`: one item of every type that applies, in registry
     order; else `n` distinct types drawn with `rng` (fewer where fewer apply). Deterministic given the rng
-    state and the sim state. `env` is a BridgeEnv or a wrapper of one."""
+    state and the sim state. `env` is a BridgeEnv, a NavEnv, or a wrapper of one."""
     env = env.unwrapped
-    names = list(VQA_TYPES)
+    registry = vqa_types_for(env)
+    names = list(registry)
     if n is not None:
         if not 1 <= n <= len(names):
             raise ConfigError(f"n must be None or in [1, {len(names)}] (the number of VQA types); got {n}")
         names = [names[i] for i in rng.permutation(len(names))]
     items: list[VQAItem] = []
     for name in names:
-        item = VQA_TYPES[name](env, rng)
+        item = registry[name](env, rng)
         if item is not None:
             items.append(item)
         if n is not None and len(items) == n:

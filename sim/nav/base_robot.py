@@ -46,36 +46,61 @@ def add_base(spec: mujoco.MjSpec) -> None:
     base.add_freejoint(name="base_free")
     robot_rgba = [0.85, 0.85, 0.88, 1]
     base.add_geom(
-        name="chassis", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[CHASSIS_RADIUS, CHASSIS_HALF_HEIGHT, 0],
-        pos=[0, 0, 0.055], mass=CHASSIS_MASS, rgba=robot_rgba, friction=[0.1, 0.005, 0.0001],
-    )  # fmt: skip
+        name="chassis",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[CHASSIS_RADIUS, CHASSIS_HALF_HEIGHT, 0],
+        pos=[0, 0, 0.055],
+        mass=CHASSIS_MASS,
+        rgba=robot_rgba,
+        friction=[0.1, 0.005, 0.0001],
+    )
     for sx in (1, -1):  # frictionless ball casters: priority 1 makes their condim 1 win over the floor's
         base.add_geom(
-            name=f"caster_{'front' if sx > 0 else 'back'}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-            size=[CASTER_RADIUS, 0, 0], pos=[sx * 0.13, 0, CASTER_RADIUS - z], mass=0.05,
-            condim=1, priority=1, rgba=[0.2, 0.2, 0.2, 1],
-        )  # fmt: skip
+            name=f"caster_{'front' if sx > 0 else 'back'}",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[CASTER_RADIUS, 0, 0],
+            pos=[sx * 0.13, 0, CASTER_RADIUS - z],
+            mass=0.05,
+            condim=1,
+            priority=1,
+            rgba=[0.2, 0.2, 0.2, 1],
+        )
     # Mast and head: seen in no camera of ours, visual only (the chassis is the collision body).
     base.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.025, (CAMERA_HEIGHT - 0.15 - z) / 2, 0],
-        pos=[-0.05, 0, (CAMERA_HEIGHT + 0.15) / 2 - z], contype=0, conaffinity=0, mass=0.3, rgba=robot_rgba,
-    )  # fmt: skip
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.025, (CAMERA_HEIGHT - 0.15 - z) / 2, 0],
+        pos=[-0.05, 0, (CAMERA_HEIGHT + 0.15) / 2 - z],
+        contype=0,
+        conaffinity=0,
+        mass=0.3,
+        rgba=robot_rgba,
+    )
     base.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.04, 0.06, 0.04], pos=[0.0, 0, CAMERA_HEIGHT - z],
-        contype=0, conaffinity=0, mass=0.2, rgba=[0.2, 0.2, 0.25, 1],
-    )  # fmt: skip
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.04, 0.06, 0.04],
+        pos=[0.0, 0, CAMERA_HEIGHT - z],
+        contype=0,
+        conaffinity=0,
+        mass=0.2,
+        rgba=[0.2, 0.2, 0.25, 1],
+    )
     # The camera looks along base +x (MuJoCo cameras look along their -z, with +y up).
-    base.add_camera(name=C.CAM_EGO, pos=[0.045, 0, CAMERA_HEIGHT - z], xyaxes=[0, -1, 0, 0, 0, 1],
-                    fovy=CAMERA_FOVY)  # fmt: skip
+    base.add_camera(
+        name=C.CAM_EGO, pos=[0.045, 0, CAMERA_HEIGHT - z], xyaxes=[0, -1, 0, 0, 0, 1], fovy=CAMERA_FOVY
+    )
     for name, sy in zip(WHEELS, (1, -1), strict=True):
         wheel = base.add_body(name=name, pos=[0, sy * WHEEL_SEPARATION / 2, 0])
-        wheel.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], damping=0.01,
-                        armature=0.002)  # fmt: skip
+        wheel.add_joint(
+            name=name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], damping=0.01, armature=0.002
+        )
         wheel.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[WHEEL_RADIUS, WHEEL_HALF_WIDTH, 0],
-            quat=[math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0], mass=WHEEL_MASS,
-            friction=[1.2, 0.01, 0.0001], rgba=[0.1, 0.1, 0.1, 1],
-        )  # fmt: skip
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[WHEEL_RADIUS, WHEEL_HALF_WIDTH, 0],
+            quat=[math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0],
+            mass=WHEEL_MASS,
+            friction=[1.2, 0.01, 0.0001],
+            rgba=[0.1, 0.1, 0.1, 1],
+        )
         act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_velocity(kv=WHEEL_KV)
         act.ctrllimited = True
@@ -113,7 +138,9 @@ class CommandConfig:
         from onevla.errors import ConfigError
 
         if self.turn_deg not in (15.0, 30.0):
-            raise ConfigError(f"turn_deg must be 15 or 30 (VLN-CE and the OneVLA release); got {self.turn_deg}")
+            raise ConfigError(
+                f"turn_deg must be 15 or 30 (VLN-CE and the OneVLA release); got {self.turn_deg}"
+            )
         for name in ("forward", "accel", "yaw_accel", "pos_tol", "yaw_tol", "stall_window", "timeout"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"CommandConfig.{name} must be positive; got {getattr(self, name)}")

@@ -15,7 +15,7 @@ import numpy as np
 
 from onevla.assets.furniture import FURNITURE
 from onevla.errors import SceneError
-from onevla.sim.nav.world import N_HOUSES, HOUSE_SPLIT, World, check_split, load_world
+from onevla.sim.nav.world import HOUSE_SPLIT, N_HOUSES, World, check_split, load_world
 
 MIN_GEODESIC = 3.0  # [m] shortest start-goal distance of an episode
 MAX_GEODESIC = 16.0  # [m] longest (R2R-CE's paths are 5-20 m in larger houses)
@@ -40,11 +40,17 @@ class NavEpisode:
 
     def to_dict(self) -> dict:
         return {
-            "split": self.split, "seed": self.seed, "house_index": self.house_index, "attempt": self.attempt,
-            "start": list(self.start), "goal": list(self.goal), "goal_room": self.goal_room,
-            "goal_piece": self.goal_piece, "reference_path": np.round(self.reference_path, 4).tolist(),
+            "split": self.split,
+            "seed": self.seed,
+            "house_index": self.house_index,
+            "attempt": self.attempt,
+            "start": list(self.start),
+            "goal": list(self.goal),
+            "goal_room": self.goal_room,
+            "goal_piece": self.goal_piece,
+            "reference_path": np.round(self.reference_path, 4).tolist(),
             "reference_length": self.reference_length,
-        }  # fmt: skip
+        }
 
 
 def house_for_seed(split: str, seed: int) -> int:
@@ -64,8 +70,10 @@ def sample_episode(split: str, seed: int, house_index: int | None = None) -> tup
             return world, _draw(world, split, seed, house_index, attempt, rng)
         except SceneError as exc:
             reasons.append(str(exc))
-    raise SceneError(f"{split} seed {seed}: no valid start and goal in house {house_index} after "
-                     f"{MAX_ATTEMPTS} draws ({'; '.join(reasons[-3:])})")  # fmt: skip
+    raise SceneError(
+        f"{split} seed {seed}: no valid start and goal in house {house_index} after "
+        f"{MAX_ATTEMPTS} draws ({'; '.join(reasons[-3:])})"
+    )
 
 
 def landmark_goal_cells(world: World, piece_index: int) -> np.ndarray:
@@ -117,12 +125,22 @@ def _draw(world: World, split: str, seed: int, house_index: int, attempt: int, r
     start_xy = grid.centre(si, sj)
     length = grid.geodesic(field, start_xy)
     if not MIN_GEODESIC <= length <= MAX_GEODESIC:
-        raise SceneError(f"geodesic start-goal distance {length:.1f} m outside [{MIN_GEODESIC}, {MAX_GEODESIC}]")
+        raise SceneError(
+            f"geodesic start-goal distance {length:.1f} m outside [{MIN_GEODESIC}, {MAX_GEODESIC}]"
+        )
     path = grid.shortest_path(field, start_xy, goal)
+    # Both are lengths of feasible routes, so upper bounds of the geodesic; the shorter is the better one.
+    length = min(length, float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
     yaw = float(rng.uniform(-np.pi, np.pi))
     return NavEpisode(
-        split=split, seed=int(seed), house_index=int(house_index), attempt=attempt,
+        split=split,
+        seed=int(seed),
+        house_index=int(house_index),
+        attempt=attempt,
         start=(round(float(start_xy[0]), 4), round(float(start_xy[1]), 4), round(yaw, 6)),
-        goal=(round(float(goal[0]), 4), round(float(goal[1]), 4)), goal_room=int(goal_room),
-        goal_piece=goal_piece, reference_path=path, reference_length=round(float(length), 4),
-    )  # fmt: skip
+        goal=(round(float(goal[0]), 4), round(float(goal[1]), 4)),
+        goal_room=int(goal_room),
+        goal_piece=goal_piece,
+        reference_path=path,
+        reference_length=round(float(length), 4),
+    )

@@ -20,7 +20,7 @@ import numpy as np
 
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
-from onevla.sim.nav.base_robot import CHASSIS_RADIUS, wrap
+from onevla.sim.nav.base_robot import CHASSIS_RADIUS
 from onevla.sim.nav.instructions import piece_name
 from onevla.sim.nav.navgrid import _MOVES
 
@@ -81,9 +81,12 @@ class NavExpert:
         i, j = grid.cell(xy)
         H, W = field.shape
         if not grid.inside(i, j) or not np.isfinite(field[i, j]):  # off the graph: nearest reachable cell
-            block = [(field[a, b] + math.hypot(a - i, b - j) * grid.res, a, b)
-                     for a in range(max(i - 4, 0), min(i + 5, H)) for b in range(max(j - 4, 0), min(j + 5, W))
-                     if np.isfinite(field[a, b])]  # fmt: skip
+            block = [
+                (field[a, b] + math.hypot(a - i, b - j) * grid.res, a, b)
+                for a in range(max(i - 4, 0), min(i + 5, H))
+                for b in range(max(j - 4, 0), min(j + 5, W))
+                if np.isfinite(field[a, b])
+            ]
             if not block:
                 return []
             _, i, j = min(block)
@@ -104,7 +107,7 @@ class NavExpert:
     def _aim(self, xy: np.ndarray) -> np.ndarray:
         """The point it steers toward: the goal if in reach and sight, else the farthest visible point of
         the descent."""
-        env, grid = self.env, self.env.world.grid
+        env = self.env
         goal = np.asarray(env.layout.episode.goal)
         if env.distance_to_goal(xy) <= self.config.lookahead and self._visible(xy, goal):
             return goal
@@ -131,7 +134,9 @@ class NavExpert:
         ahead = np.array([x + step * math.cos(yaw), y + step * math.sin(yaw)])
         mid = np.array([x + 0.5 * step * math.cos(yaw), y + 0.5 * step * math.sin(yaw)])
         clear = env.world.grid.clearance_at(np.stack([mid, ahead]))
-        return bool(np.all(clear >= CHASSIS_RADIUS + self.config.safety)) and env.distance_to_goal(ahead) < dist
+        return (
+            bool(np.all(clear >= CHASSIS_RADIUS + self.config.safety)) and env.distance_to_goal(ahead) < dist
+        )
 
     # --- policy ---------------------------------------------------------------------------------------
     def plan(self) -> tuple[int, str]:
@@ -152,7 +157,7 @@ class NavExpert:
         target = self._aim(xy)
         want = math.atan2(target[1] - y, target[0] - x)
         turn, step = env.controller.turn, env.commands.forward
-        K = int(math.ceil(math.pi / turn))
+        K = math.ceil(math.pi / turn)
         ks = np.arange(-K, K + 1)
         headings = yaw + ks * turn
         unit = np.stack([np.cos(headings), np.sin(headings)], axis=1)
@@ -165,25 +170,37 @@ class NavExpert:
         safe = clear >= CHASSIS_RADIUS + self.config.safety
         improving = safe & (left < dist - 0.02)
         if not improving.any() and dist <= 0.5 * env.config.success_radius:
-            return C.NAV_STOP_INDEX, f"{where} No step brings me closer; I am close enough to the goal, so I stop."
+            return (
+                C.NAV_STOP_INDEX,
+                f"{where} No step brings me closer; I am close enough to the goal, so I stop.",
+            )
         allowed = improving if improving.any() else safe
         if not allowed.any():
-            return C.NAV_TURN_LEFT_INDEX, f"{where} Every way forward is blocked, so I turn left to look for one."
+            return (
+                C.NAV_TURN_LEFT_INDEX,
+                f"{where} Every way forward is blocked, so I turn left to look for one.",
+            )
         best = int(np.argmin(np.where(allowed, cost, np.inf)))
         k = int(ks[best])
         if k == 0:
             return C.NAV_FORWARD_INDEX, f"{where} The path continues straight ahead, so I move forward."
         side = C.NAV_TURN_LEFT_INDEX if k > 0 else C.NAV_TURN_RIGHT_INDEX
         deg = round(abs(k) * math.degrees(turn))
-        return side, f"{where} The way on is {deg} degrees to my {_TURN_WORD[side]}, so I turn {_TURN_WORD[side]}."
+        return (
+            side,
+            f"{where} The way on is {deg} degrees to my {_TURN_WORD[side]}, so I turn {_TURN_WORD[side]}.",
+        )
 
     def _where(self, xy: np.ndarray, dist: float) -> str:
         env = self.env
         house, episode = env.world.house, env.layout.episode
         room = house.room_at(xy)
         here = f"I am in the {house.rooms[room].type}." if room is not None else "I am in a doorway."
-        goal = (piece_name(env.world, episode.goal_piece) if episode.goal_piece is not None
-                else f"the middle of the {house.rooms[episode.goal_room].type}")  # fmt: skip
+        goal = (
+            piece_name(env.world, episode.goal_piece)
+            if episode.goal_piece is not None
+            else f"the middle of the {house.rooms[episode.goal_room].type}"
+        )
         text = f"{here} The goal, {goal}, is {dist:.1f} m away."
         ahead = self._descent(xy, 2.5)
         nxt = next((r for p in ahead if (r := house.room_at(p)) is not None and r != room), None)
@@ -196,7 +213,11 @@ class NavExpert:
         command, cot = self.plan()
         label = one_hot(command)
         executed = command
-        if self.config.p_random > 0 and command != C.NAV_STOP_INDEX and self.rng.uniform() < self.config.p_random:
+        if (
+            self.config.p_random > 0
+            and command != C.NAV_STOP_INDEX
+            and self.rng.uniform() < self.config.p_random
+        ):
             executed = int(self.rng.integers(3))  # FORWARD, TURN_LEFT or TURN_RIGHT
         phase = "done" if command == C.NAV_STOP_INDEX else C.NAV_COMMANDS[command]
         return NavExpertStep(action=one_hot(executed), label=label, phase=phase, cot=cot, command=command)

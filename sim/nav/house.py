@@ -155,13 +155,20 @@ class House:
     @staticmethod
     def from_dict(d: dict) -> "House":
         return House(
-            split=d["split"], index=int(d["index"]), seed=int(d["seed"]), attempt=int(d["attempt"]),
+            split=d["split"],
+            index=int(d["index"]),
+            seed=int(d["seed"]),
+            attempt=int(d["attempt"]),
             size=tuple(d["size"]),
-            rooms=tuple(Room(r["index"], r["type"], tuple(r["rect"]), r["floor"], r["wall"]) for r in d["rooms"]),
+            rooms=tuple(
+                Room(r["index"], r["type"], tuple(r["rect"]), r["floor"], r["wall"]) for r in d["rooms"]
+            ),
             doors=tuple(Door(tuple(o["rooms"]), tuple(o["centre"]), int(o["axis"])) for o in d["doors"]),
-            furniture=tuple(Piece(p["index"], p["type"], p["colour"], p["room"], tuple(p["pos"]), float(p["yaw"]))
-                            for p in d["furniture"]),
-        )  # fmt: skip
+            furniture=tuple(
+                Piece(p["index"], p["type"], p["colour"], p["room"], tuple(p["pos"]), float(p["yaw"]))
+                for p in d["furniture"]
+            ),
+        )
 
 
 def _rect_corners(centre: np.ndarray, hx: float, hy: float, yaw: float) -> np.ndarray:
@@ -172,8 +179,14 @@ def _rect_corners(centre: np.ndarray, hx: float, hy: float, yaw: float) -> np.nd
 
 
 # --- generation -------------------------------------------------------------------------------------------
-def generate_house(split: str, index: int, seed: int, config: HouseConfig = HouseConfig(), attempt: int = 0,
-                   n_rooms: int | None = None) -> House:  # fmt: skip
+def generate_house(
+    split: str,
+    index: int,
+    seed: int,
+    config: HouseConfig = HouseConfig(),
+    attempt: int = 0,
+    n_rooms: int | None = None,
+) -> House:
     """The house of sub-seed `attempt` (one try; a SceneError says why it failed). `n_rooms` fixes the room
     count (else drawn from the config's range)."""
     rng = np.random.default_rng([seed, attempt])
@@ -245,8 +258,12 @@ def _shared(a, b) -> tuple[int, float, float, float] | None:
 
 
 def _neighbours(cells) -> dict[tuple[int, int], tuple]:
-    return {(i, j): s for i in range(len(cells)) for j in range(i + 1, len(cells))
-            if (s := _shared(cells[i], cells[j])) is not None}  # fmt: skip
+    return {
+        (i, j): s
+        for i in range(len(cells))
+        for j in range(i + 1, len(cells))
+        if (s := _shared(cells[i], cells[j])) is not None
+    }
 
 
 def _connected(n: int, edges) -> bool:
@@ -262,7 +279,7 @@ def _connected(n: int, edges) -> bool:
 
 
 def _carve(rng, cells, extra: int) -> list[tuple]:
-    """Remove up to `extra` cells on the footprint's boundary, keeping the rest connected by doorable walls."""
+    """Remove `extra` cells at the footprint's corners, keeping the rest connected by doorable walls."""
     x_max, y_max = max(c[2] for c in cells), max(c[3] for c in cells)
     for _ in range(extra):
         candidates = []
@@ -315,7 +332,9 @@ def _room_types(rng, cells, split: str) -> list[str]:
     names = list(ROOM_TYPES)
     weights = np.array([ROOM_TYPES[n].weight for n in names])
     drawn = list(rng.choice(names, size=len(cells), replace=False, p=weights / weights.sum()))
-    by_area = sorted(range(len(cells)), key=lambda i: (cells[i][2] - cells[i][0]) * (cells[i][3] - cells[i][1]))
+    by_area = sorted(
+        range(len(cells)), key=lambda i: (cells[i][2] - cells[i][0]) * (cells[i][3] - cells[i][1])
+    )
     out: list[str | None] = [None] * len(cells)
     free = list(by_area)
     for kind, pick in (("living room", -1), ("bathroom", 0), ("laundry room", 0)):
@@ -357,8 +376,10 @@ def _door_zones(house: House, room: Room) -> list[np.ndarray]:
     for door in house.doors_of(room.index):
         c = np.array(door.centre)
         zones.append(
-            _rect_corners(c, half, DOOR_CLEARANCE, 0.0) if door.axis == 0 else _rect_corners(c, DOOR_CLEARANCE, half, 0.0)
-        )  # fmt: skip
+            _rect_corners(c, half, DOOR_CLEARANCE, 0.0)
+            if door.axis == 0
+            else _rect_corners(c, DOOR_CLEARANCE, half, 0.0)
+        )
     return zones
 
 
@@ -445,14 +466,22 @@ def _chairs(rng, house, room, table: Piece, split, index, zones, placed) -> list
     if table.type == "desk":
         slots = [((0.0, d / 2 + 0.3), np.pi)]
     else:
-        slots = [((sx * w / 4, sy * (d / 2 + 0.3)), 0.0 if sy < 0 else np.pi) for sx in (-1, 1) for sy in (-1, 1)]
+        slots = [
+            ((sx * w / 4, sy * (d / 2 + 0.3)), 0.0 if sy < 0 else np.pi) for sx in (-1, 1) for sy in (-1, 1)
+        ]
         slots = [slots[i] for i in rng.permutation(4)[: int(rng.integers(2, 5))]]
     chairs = []
     for local, turn in slots:
         pos = np.array(table.pos) + R @ np.array(local)
         yaw = float((table.yaw + turn) % (2 * np.pi))
-        chair = Piece(index + len(chairs), "chair", colour, room.index, (round(float(pos[0]), 3),
-                      round(float(pos[1]), 3)), round(yaw, 6))  # fmt: skip
+        chair = Piece(
+            index + len(chairs),
+            "chair",
+            colour,
+            room.index,
+            (round(float(pos[0]), 3), round(float(pos[1]), 3)),
+            round(yaw, 6),
+        )
         poly = chair.footprint()
         if _fits(room, poly, zones, placed + [_grown(ch.footprint(), GAP) for ch in chairs], 0.3):
             chairs.append(chair)

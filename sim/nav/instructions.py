@@ -71,7 +71,7 @@ class PathAnalysis:
 def _dense(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
-    s = np.linspace(0.0, cum[-1], max(2, int(math.ceil(cum[-1] / SAMPLE)) + 1))
+    s = np.linspace(0.0, cum[-1], max(2, math.ceil(cum[-1] / SAMPLE) + 1))
     pts = np.stack([np.interp(s, cum, path[:, 0]), np.interp(s, cum, path[:, 1])], axis=1)
     return pts, s
 
@@ -102,7 +102,11 @@ def analyse_path(world: World, episode: NavEpisode) -> PathAnalysis:
         if not segments or segments[-1].room != r:
             if segments:
                 segments[-1].s1 = float(s[k])
-            turn = _turn_word(_heading(pts, k, k + lookaround) - _heading(pts, k - lookaround, k)) if segments else None
+            turn = (
+                _turn_word(_heading(pts, k, k + lookaround) - _heading(pts, k - lookaround, k))
+                if segments
+                else None
+            )
             segments.append(Segment(int(r), float(s[k]), float(s[-1]), turn))
     # Landmarks beside the path, each in the segment of its nearest path point.
     for piece in house.furniture:
@@ -123,10 +127,22 @@ def analyse_path(world: World, episode: NavEpisode) -> PathAnalysis:
         seg.passing.sort(key=lambda p: p.s)
     first = _heading(pts, 0, int(1.0 / SAMPLE))
     delta = (first - episode.start[2] + math.pi) % (2 * math.pi) - math.pi
-    start_turn = "ahead" if abs(delta) < math.radians(30) else "around" if abs(delta) > math.radians(135) else (
-        "left" if delta > 0 else "right")  # fmt: skip
+    start_turn = (
+        "ahead"
+        if abs(delta) < math.radians(30)
+        else "around"
+        if abs(delta) > math.radians(135)
+        else ("left" if delta > 0 else "right")
+    )
     n = len(pts)
-    final_turn = _turn_word(_heading(pts, n - 1 - lookaround, n - 1) - _heading(pts, n - 1 - 3 * lookaround, n - 1 - lookaround)) if n > 3 * lookaround else None  # fmt: skip
+    final_turn = (
+        _turn_word(
+            _heading(pts, n - 1 - lookaround, n - 1)
+            - _heading(pts, n - 1 - 3 * lookaround, n - 1 - lookaround)
+        )
+        if n > 3 * lookaround
+        else None
+    )
     return PathAnalysis(segments, start_turn, float(s[-1]), final_turn)
 
 
@@ -160,10 +176,16 @@ class _Writer:
         ep = self.episode
         if ep.goal_piece is not None:
             prep = self.pick(("next to", "by", "beside", "near", "in front of", "close to"))
-            return f"{self.pick(('stop', 'wait', 'halt', 'come to a stop'))} {prep} {self.piece(ep.goal_piece)}"
-        return self.pick((f"stop once you are in the middle of {self.room(ep.goal_room)}",
-                          f"wait in the centre of {self.room(ep.goal_room)}",
-                          f"stop in the middle of {self.room(ep.goal_room)}"))  # fmt: skip
+            return (
+                f"{self.pick(('stop', 'wait', 'halt', 'come to a stop'))} {prep} {self.piece(ep.goal_piece)}"
+            )
+        return self.pick(
+            (
+                f"stop once you are in the middle of {self.room(ep.goal_room)}",
+                f"wait in the centre of {self.room(ep.goal_room)}",
+                f"stop in the middle of {self.room(ep.goal_room)}",
+            )
+        )
 
 
 def _sentence(text: str) -> str:
@@ -210,7 +232,9 @@ def _r2r(w: _Writer, a: PathAnalysis) -> str:
             for seg in middle:
                 turn = f"turn {seg.turn_in} into" if seg.turn_in else w.pick(enter)
                 parts.append(f"{turn} {w.room(seg.room)}")
-            sentences.append(" and ".join(parts[:1]) + (", then " + ", then ".join(parts[1:]) if len(parts) > 1 else ""))
+            sentences.append(
+                " and ".join(parts[:1]) + (", then " + ", then ".join(parts[1:]) if len(parts) > 1 else "")
+            )
         elif mid_passing and w.episode.goal_piece is not None and w.rng.uniform() < 0.5:
             sentences.append(f"{w.pick(('walk past', 'go past'))} {w.piece(mid_passing[0].piece)}")
     goal = w.goal_phrase()
@@ -225,7 +249,11 @@ def _metres(d: float) -> str:
     if d < 1.25:
         return "about a metre"
     n = round(d)
-    return f"about {['zero', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine'][n]} metres" if n < 10 else f"about {n} metres"  # fmt: skip
+    return (
+        f"about {['zero', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine'][n]} metres"
+        if n < 10
+        else f"about {n} metres"
+    )
 
 
 def _rxr(w: _Writer, a: PathAnalysis) -> str:
@@ -233,20 +261,34 @@ def _rxr(w: _Writer, a: PathAnalysis) -> str:
     segs = a.segments
     out = []
     start_room = house.rooms[segs[0].room]
-    out.append(f"{w.pick(('you are standing in', 'you start in', 'right now you are in'))} "
-               f"{w.room(segs[0].room, 'a')} with {start_room.wall} walls and a {start_room.floor} floor")  # fmt: skip
+    out.append(
+        f"{w.pick(('you are standing in', 'you start in', 'right now you are in'))} "
+        f"{w.room(segs[0].room, 'a')} with {start_room.wall} walls and a {start_room.floor} floor"
+    )
     if a.start_turn == "around":
-        out.append(w.pick(("turn all the way around so that the wall behind you is now in front of you",
-                           "turn around until you face the opposite direction")))  # fmt: skip
+        out.append(
+            w.pick(
+                (
+                    "turn all the way around so that the wall behind you is now in front of you",
+                    "turn around until you face the opposite direction",
+                )
+            )
+        )
     elif a.start_turn in ("left", "right"):
         out.append(f"turn {w.pick(('slightly', 'a little', ''))} to your {a.start_turn}".replace("  ", " "))
     else:
-        out.append(w.pick(("the way you need to go is straight ahead of you", "you are already facing the right way")))
+        out.append(
+            w.pick(
+                ("the way you need to go is straight ahead of you", "you are already facing the right way")
+            )
+        )
     for k, seg in enumerate(segs):
         room = house.rooms[seg.room]
         length = seg.s1 - seg.s0
         if k > 0:
-            door = w.pick(("go through the doorway", "walk through the open doorway", "pass through the door"))
+            door = w.pick(
+                ("go through the doorway", "walk through the open doorway", "pass through the door")
+            )
             into = f"into {w.room(seg.room, 'a')} with {room.wall} walls"
             turn = f", then turn {seg.turn_in}" if seg.turn_in else ""
             out.append(f"{door} {into}{turn}")
@@ -266,11 +308,17 @@ def _rxr(w: _Writer, a: PathAnalysis) -> str:
                 for p in ps:
                     w.instruction.refs.append(("piece", p.piece))
                 sides = {p.side for p in ps}
-                where = f"on your {ps[0].side}" if len(sides) == 1 and ps[0].side != "ahead" else "along the way"
+                where = (
+                    f"on your {ps[0].side}" if len(sides) == 1 and ps[0].side != "ahead" else "along the way"
+                )
                 details.append(f"{['', '', 'two', 'three', 'four'][min(len(ps), 4)]} {kind}s {where}")
         if details:
-            phrase += f", {w.pick(('passing', 'going past', 'keeping'))} " + ", ".join(details[:-1]) + (
-                " and " if len(details) > 1 else "") + details[-1]  # fmt: skip
+            phrase += (
+                f", {w.pick(('passing', 'going past', 'keeping'))} "
+                + ", ".join(details[:-1])
+                + (" and " if len(details) > 1 else "")
+                + details[-1]
+            )
         if k == len(segs) - 1 and w.episode.goal_piece is None and length < 1.0:
             phrase = w.pick(("take a step or two inside", "walk just inside"))
         out.append(phrase)
@@ -281,10 +329,19 @@ def _rxr(w: _Writer, a: PathAnalysis) -> str:
         piece = house.furniture[goal]
         f = FURNITURE[piece.type]
         colour = SAID_COLOUR[piece.colour]
-        desc = f"the {piece.type} is {colour}" if len(f.colours) > 1 and piece.type != "plant" else f"you will see the {piece.type}"
-        out.append(f"{desc}; {w.goal_phrase()}, {w.pick(('that is your goal', 'you have arrived', 'you are done'))}")
+        desc = (
+            f"the {piece.type} is {colour}"
+            if len(f.colours) > 1 and piece.type != "plant"
+            else f"you will see the {piece.type}"
+        )
+        out.append(
+            f"{desc}; {w.goal_phrase()}, {w.pick(('that is your goal', 'you have arrived', 'you are done'))}"
+        )
     else:
-        out.append(f"{w.goal_phrase()}; {w.pick(('that is where you should end', 'you have arrived', 'you are done'))}")
+        out.append(
+            f"{w.goal_phrase()}; "
+            f"{w.pick(('that is where you should end', 'you have arrived', 'you are done'))}"
+        )
     return " ".join(_sentence(x) for x in out)
 
 

@@ -76,7 +76,7 @@ def resample(path: np.ndarray, spacing: float = REFERENCE_SPACING) -> np.ndarray
     total = float(seg.sum())
     if total == 0:
         return path[:1].copy()
-    n = max(1, int(math.ceil(total / spacing)))
+    n = max(1, math.ceil(total / spacing))
     s = np.linspace(0.0, total, n + 1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     x = np.interp(s, cum, path[:, 0])

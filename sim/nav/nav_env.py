@@ -26,7 +26,7 @@ from onevla.sim.nav.base_robot import BASE_BODY, WHEELS, CommandConfig, CommandC
 from onevla.sim.nav.episodes import NavEpisode, sample_episode
 from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
 from onevla.sim.nav.scene import PHYSICS_DT
-from onevla.sim.nav.world import World, check_split
+from onevla.sim.nav.world import World, check_split, load_world
 
 CONTROL_DECIMATION = 4  # physics steps per wheel-controller update (50 Hz control on 200 Hz physics)
 SETTLE_MAX_STEPS = 40  # physics steps (0.2 s) at most for the base to come to rest after a command
@@ -62,7 +62,8 @@ class NavEnvConfig:
         CommandConfig(turn_deg=float(self.turn_deg))
         if self.image_size <= 0 or self.image_size % 28:
             raise ConfigError(
-                f"image_size must be a positive multiple of 28 (Qwen2.5-VL's merged patch); got {self.image_size}"
+                "image_size must be a positive multiple of 28 (Qwen2.5-VL's merged patch); "
+                f"got {self.image_size}"
             )
         if not self.cameras or any(c not in C.NAV_CAMERAS for c in self.cameras):
             raise ConfigError(f"cameras must be a non-empty subset of {C.NAV_CAMERAS}; got {self.cameras}")
@@ -73,8 +74,9 @@ class NavEnvConfig:
             if value is not None and value <= 0:
                 raise ConfigError(f"{name} must be None or positive; got {value}")
         if self.relative_cap is not None and not self.relative_cap >= 1:
-            raise ConfigError(f"relative_cap must be None or >= 1 (a multiple of the reference); got "
-                              f"{self.relative_cap}")  # fmt: skip
+            raise ConfigError(
+                f"relative_cap must be None or >= 1 (a multiple of the reference); got {self.relative_cap}"
+            )
         if not self.success_radius > 0:
             raise ConfigError(f"success_radius must be positive [m]; got {self.success_radius}")
         if self.render_mode not in (None, "rgb_array"):
@@ -133,6 +135,10 @@ class NavEnv(gym.Env):
         self.episode_seed: int | None = None
         self._field: np.ndarray | None = None
         self._track = _Track()
+        # A model from the start (house 0 of the split), so that the state size and the cameras are known
+        # before the first reset; every house's model has the same state layout (the base is the only body
+        # that moves).
+        self._set_world(load_world(self.config.split, 0))
         size = self.config.image_size
         self.action_space = gym.spaces.Box(C.ACTION_LOW, C.ACTION_HIGH, dtype=np.float32)
         self.observation_space = gym.spaces.Dict(
@@ -142,7 +148,9 @@ class NavEnv(gym.Env):
                 ),
                 C.OBS_INSTRUCTION: gym.spaces.Text(C.MAX_INSTRUCTION_LEN, charset=C.INSTRUCTION_CHARSET),
                 C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
-                C.OBS_TASK: gym.spaces.Text(4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))),
+                C.OBS_TASK: gym.spaces.Text(
+                    4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))
+                ),
             }
         )
 
@@ -164,7 +172,9 @@ class NavEnv(gym.Env):
         reference = M.resample(episode.reference_path)
         cap = self.config.max_steps
         if self.config.relative_cap is not None:
-            cap = min(cap, math.ceil(self.config.relative_cap * episode.reference_length / self.commands.forward))
+            cap = min(
+                cap, math.ceil(self.config.relative_cap * episode.reference_length / self.commands.forward)
+            )
         self._track = _Track(cap=cap, last_xy=xy, reference=reference, dtw=M.DTWAccumulator(reference))
         self._update_metrics(xy)
         return self._observation(), self._info()
@@ -249,8 +259,9 @@ class NavEnv(gym.Env):
         ctrl.start(command, *self.pose())
         dt = PHYSICS_DT * CONTROL_DECIMATION
         while not ctrl.done:
-            w_left, w_right = ctrl.update(float(q[a]), float(q[a + 1]),
-                                          yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6])), dt)  # fmt: skip
+            w_left, w_right = ctrl.update(
+                float(q[a]), float(q[a + 1]), yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6])), dt
+            )
             d.ctrl[left], d.ctrl[right] = w_left, w_right
             mujoco.mj_step(m, d, CONTROL_DECIMATION)
         d.ctrl[left] = d.ctrl[right] = 0.0
@@ -275,7 +286,9 @@ class NavEnv(gym.Env):
             )
         if not np.all(np.isfinite(a)):
             bad = [C.ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
-            raise ActionError(f"action has non-finite values in {bad}; rejected before reaching the simulator")
+            raise ActionError(
+                f"action has non-finite values in {bad}; rejected before reaching the simulator"
+            )
         return np.clip(a, C.ACTION_LOW, C.ACTION_HIGH)
 
     # --- observation, metrics ---------------------------------------------------------------------------

@@ -25,8 +25,12 @@ RESOLUTION = 0.1  # [m] cell size
 PLAN_MARGIN = 0.08  # [m] beyond the chassis radius, kept free by plans (the base is not a point)
 HEIGHT_BAND = (0.02, CAMERA_HEIGHT + 0.05)  # [m] obstacles that reach into this band block the base
 # 16-connected moves: (di, dj, length in cells)
-_MOVES = [(di, dj, float(np.hypot(di, dj))) for di in (-2, -1, 0, 1, 2) for dj in (-2, -1, 0, 1, 2)
-          if (di, dj) != (0, 0) and (abs(di), abs(dj)) in ((0, 1), (1, 0), (1, 1), (1, 2), (2, 1))]  # fmt: skip
+_MOVES = [
+    (di, dj, float(np.hypot(di, dj)))
+    for di in (-2, -1, 0, 1, 2)
+    for dj in (-2, -1, 0, 1, 2)
+    if (di, dj) != (0, 0) and (abs(di), abs(dj)) in ((0, 1), (1, 0), (1, 1), (1, 2), (2, 1))
+]
 
 
 @dataclass
@@ -131,7 +135,9 @@ class NavGrid:
         start's cell, then keep only the waypoints line of sight needs. SceneError if unreachable."""
         i, j = self.cell(start_xy)
         if not (self.inside(i, j) and np.isfinite(field[i, j])):
-            raise SceneError(f"no path from {np.round(start_xy, 2).tolist()} to {np.round(goal_xy, 2).tolist()}")
+            raise SceneError(
+                f"no path from {np.round(start_xy, 2).tolist()} to {np.round(goal_xy, 2).tolist()}"
+            )
         cells = [(i, j)]
         H, W = field.shape
         while True:
@@ -144,7 +150,11 @@ class NavGrid:
                 break
             i, j = nxt
             cells.append(nxt)
-        points = [np.asarray(start_xy, float)] + [self.centre(*c) for c in cells[1:]] + [np.asarray(goal_xy, float)]
+        points = (
+            [np.asarray(start_xy, float)]
+            + [self.centre(*c) for c in cells[1:]]
+            + [np.asarray(goal_xy, float)]
+        )
         return self._string_pull(points)
 
     def _string_pull(self, points: list[np.ndarray]) -> np.ndarray:
@@ -212,7 +222,9 @@ def obstacles_of(model: mujoco.MjModel, data: mujoco.MjData) -> list:
             half_z = size[1]
             entry = ("disc", pos[:2].copy(), np.eye(2), float(size[0]))
         else:
-            raise SceneError(f"geom {model.geom(g).name or g}: type {kind} has no footprint in the occupancy grid")
+            raise SceneError(
+                f"geom {model.geom(g).name or g}: type {kind} has no footprint in the occupancy grid"
+            )
         if pos[2] + half_z < HEIGHT_BAND[0] or pos[2] - half_z > HEIGHT_BAND[1]:
             continue  # lintels above the doorways, things under the floor
         out.append(entry)

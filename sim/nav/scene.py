@@ -49,10 +49,23 @@ def build_spec(house: House) -> mujoco.MjSpec:
 
     world = spec.worldbody
     w, h = house.size
-    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[w + 2, h + 2, 0.1],
-                   pos=[w / 2, h / 2, 0], rgba=[0.3, 0.3, 0.3, 1], friction=[1.0, 0.005, 0.0001])  # fmt: skip
-    world.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[w / 2, h / 2, 10], dir=[0.3, 0.2, -1],
-                    diffuse=[0.4, 0.4, 0.4], specular=[0, 0, 0], castshadow=False)  # fmt: skip
+    world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[w + 2, h + 2, 0.1],
+        pos=[w / 2, h / 2, 0],
+        rgba=[0.3, 0.3, 0.3, 1],
+        friction=[1.0, 0.005, 0.0001],
+    )
+    world.add_light(
+        name="sun",
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        pos=[w / 2, h / 2, 10],
+        dir=[0.3, 0.2, -1],
+        diffuse=[0.4, 0.4, 0.4],
+        specular=[0, 0, 0],
+        castshadow=False,
+    )
     for room in house.rooms:
         _add_room(world, house, room)
     for piece in house.furniture:
@@ -64,24 +77,48 @@ def build_spec(house: House) -> mujoco.MjSpec:
 def _box(parent, name: str | None, centre, half, rgba, collide: bool, group: int = 0) -> None:
     kwargs = {"name": name} if name else {}
     parent.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(centre), rgba=rgba,
-        contype=int(collide), conaffinity=int(collide), group=group,
-        friction=list(WALL_FRICTION), **kwargs,
-    )  # fmt: skip
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=list(half),
+        pos=list(centre),
+        rgba=rgba,
+        contype=int(collide),
+        conaffinity=int(collide),
+        group=group,
+        friction=list(WALL_FRICTION),
+        **kwargs,
+    )
 
 
 def _add_room(world, house: House, room) -> None:
     i = room.index
     x0, y0, x1, y1 = room.rect
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-    _box(world, f"room{i}/floor", (cx, cy, 0.001), ((x1 - x0) / 2, (y1 - y0) / 2, 0.001),
-         _rgba(room.floor), collide=False, group=VISUAL_GROUP)  # fmt: skip
-    _box(world, f"room{i}/ceiling", (cx, cy, WALL_HEIGHT + 0.01), ((x1 - x0) / 2, (y1 - y0) / 2, 0.01),
-         [0.95, 0.95, 0.93, 1], collide=False, group=CEILING_GROUP)  # fmt: skip
+    _box(
+        world,
+        f"room{i}/floor",
+        (cx, cy, 0.001),
+        ((x1 - x0) / 2, (y1 - y0) / 2, 0.001),
+        _rgba(room.floor),
+        collide=False,
+        group=VISUAL_GROUP,
+    )
+    _box(
+        world,
+        f"room{i}/ceiling",
+        (cx, cy, WALL_HEIGHT + 0.01),
+        ((x1 - x0) / 2, (y1 - y0) / 2, 0.01),
+        [0.95, 0.95, 0.93, 1],
+        collide=False,
+        group=CEILING_GROUP,
+    )
     rgba = _rgba(room.wall)
     # Each side: (axis along which it runs, fixed coordinate of its inner half, from, to).
-    sides = [(0, y0 + WALL_HALF / 2, y0), (0, y1 - WALL_HALF / 2, y1), (1, x0 + WALL_HALF / 2, x0),
-             (1, x1 - WALL_HALF / 2, x1)]  # fmt: skip
+    sides = [
+        (0, y0 + WALL_HALF / 2, y0),
+        (0, y1 - WALL_HALF / 2, y1),
+        (1, x0 + WALL_HALF / 2, x0),
+        (1, x1 - WALL_HALF / 2, x1),
+    ]
     k = 0
     for axis, fixed, line in sides:
         lo, hi = (x0, x1) if axis == 0 else (y0, y1)
@@ -99,8 +136,17 @@ def _add_room(world, house: House, room) -> None:
                 _wall(world, f"room{i}/wall{k}", axis, fixed, a, b, 0.0, WALL_HEIGHT, rgba)
                 k += 1
         for g in gaps:  # lintels above the doorways
-            _wall(world, f"room{i}/wall{k}", axis, fixed, g - DOOR_WIDTH / 2, g + DOOR_WIDTH / 2, DOOR_HEIGHT,
-                  WALL_HEIGHT, rgba)  # fmt: skip
+            _wall(
+                world,
+                f"room{i}/wall{k}",
+                axis,
+                fixed,
+                g - DOOR_WIDTH / 2,
+                g + DOOR_WIDTH / 2,
+                DOOR_HEIGHT,
+                WALL_HEIGHT,
+                rgba,
+            )
             k += 1
 
 
@@ -113,15 +159,32 @@ def _wall(world, name, axis, fixed, a, b, z0, z1, rgba) -> None:
 
 def _add_piece(world, piece) -> None:
     f = FURNITURE[piece.type]
-    body = world.add_body(name=f"furn{piece.index}", pos=[*piece.pos, 0.0],
-                          quat=[np.cos(piece.yaw / 2), 0, 0, np.sin(piece.yaw / 2)])  # fmt: skip
+    body = world.add_body(
+        name=f"furn{piece.index}",
+        pos=[*piece.pos, 0.0],
+        quat=[np.cos(piece.yaw / 2), 0, 0, np.sin(piece.yaw / 2)],
+    )
     w, d, h = f.size
-    _box(body, f"furn{piece.index}/collision", (0, 0, h / 2), (w / 2, d / 2, h / 2), [1, 0, 1, 0.3],
-         collide=True, group=COLLISION_GROUP)  # fmt: skip
+    _box(
+        body,
+        f"furn{piece.index}/collision",
+        (0, 0, h / 2),
+        (w / 2, d / 2, h / 2),
+        [1, 0, 1, 0.3],
+        collide=True,
+        group=COLLISION_GROUP,
+    )
     for shape, size, pos, colour in f.parts:
         rgba = [*COLOURS[piece.colour if colour == "main" else colour], 1.0]
-        body.add_geom(type=_SHAPES[shape], size=list(size), pos=list(pos), rgba=rgba, contype=0,
-                      conaffinity=0, group=VISUAL_GROUP)  # fmt: skip
+        body.add_geom(
+            type=_SHAPES[shape],
+            size=list(size),
+            pos=list(pos),
+            rgba=rgba,
+            contype=0,
+            conaffinity=0,
+            group=VISUAL_GROUP,
+        )
 
 
 def compile_house(house: House) -> mujoco.MjModel:

@@ -45,8 +45,11 @@ def house_seed(split: str, index: int) -> int:
     return HOUSE_SEED_BASE[HOUSE_SPLIT[split]] + int(index)
 
 
+DEFAULT_HOUSES = HouseConfig()
+
+
 @lru_cache(maxsize=8)
-def load_world(split: str, index: int, config: HouseConfig = HouseConfig()) -> World:
+def load_world(split: str, index: int, config: HouseConfig = DEFAULT_HOUSES) -> World:
     """The world of house `index` of `split`'s houses (cached: building one takes about 0.1 s)."""
     check_split(split)
     kind = HOUSE_SPLIT[split]
@@ -60,8 +63,10 @@ def load_world(split: str, index: int, config: HouseConfig = HouseConfig()) -> W
             return build_world(house)
         except SceneError as exc:
             reasons.append(f"sub-seed {attempt}: {exc}")
-    raise SceneError(f"no buildable house for {kind} house {index} after {MAX_ATTEMPTS} sub-seeds: "
-                     + "; ".join(reasons[-3:]))  # fmt: skip
+    raise SceneError(
+        f"no buildable house for {kind} house {index} after {MAX_ATTEMPTS} sub-seeds: "
+        + "; ".join(reasons[-3:])
+    )
 
 
 def build_world(house: House) -> World:
@@ -75,7 +80,9 @@ def build_world(house: House) -> World:
     room_of_cell = np.full((H, W), -1, dtype=int)
     for room in house.rooms:
         x0, y0, x1, y1 = room.rect
-        inside = (centres[..., 0] > x0) & (centres[..., 0] < x1) & (centres[..., 1] > y0) & (centres[..., 1] < y1)
+        inside = (
+            (centres[..., 0] > x0) & (centres[..., 0] < x1) & (centres[..., 1] > y0) & (centres[..., 1] < y1)
+        )
         room_of_cell[inside] = room.index
     door = house.doors[0]
     field = grid.distance_field(door.centre)
@@ -86,6 +93,7 @@ def build_world(house: House) -> World:
     for room in house.rooms:
         n = int((reachable & (room_of_cell == room.index)).sum())
         if n < MIN_NAVIGABLE_CELLS:
-            raise SceneError(f"room {room.index} ({room.type}) has {n} reachable cells, fewer than "
-                             f"{MIN_NAVIGABLE_CELLS}")  # fmt: skip
+            raise SceneError(
+                f"room {room.index} ({room.type}) has {n} reachable cells, fewer than {MIN_NAVIGABLE_CELLS}"
+            )
     return World(house, spec.to_xml(), model, grid, room_of_cell, reachable)
