@@ -237,6 +237,16 @@ class NavEnv(gym.Env):
         a = self._qadr
         return float(q[a]), float(q[a + 1]), yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6]))
 
+    def place_base(self, x: float, y: float, yaw: float) -> None:
+        """Put the base at rest at a pose (tests, viewers): x, y [m] and heading [rad], world frame. Runs
+        `mj_forward`, so contacts reflect the new pose at once; the episode's metrics are not reset."""
+        if not all(np.isfinite([x, y, yaw])):
+            raise ConfigError(f"base pose must be finite; got {(x, y, yaw)}")
+        d = self.data
+        d.qpos[self._qadr : self._qadr + 7] = (x, y, self._z0, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, d)
+
     def distance_to_goal(self, xy=None) -> float:
         """Geodesic distance [m] from `xy` (default: the base) to the goal."""
         if xy is None:
