@@ -35,6 +35,8 @@ WHEEL_KV = 1.0  # [N m s/rad] velocity servo gain
 WHEEL_TORQUE = 1.5  # [N m] limit per wheel
 CHASSIS_MASS = 6.0  # [kg]
 WHEEL_MASS = 0.3  # [kg]
+TRACTION_MARGIN = 0.05  # [m/s] most the commanded speed exceeds the measured one (see CommandController)
+HOLD_GAIN = 4.0  # [1/s] proportional gain holding a reached goal while the base settles
 BASE_BODY = "base"
 WHEELS = ("left_wheel", "right_wheel")  # joint and actuator names
 
@@ -52,7 +54,8 @@ def add_base(spec: mujoco.MjSpec) -> None:
         pos=[0, 0, 0.055],
         mass=CHASSIS_MASS,
         rgba=robot_rgba,
-        friction=[0.1, 0.005, 0.0001],
+        condim=1,  # frictionless against walls and furniture (priority 1: its condim wins)
+        priority=1,
     )
     for sx in (1, -1):  # frictionless ball casters: priority 1 makes their condim 1 win over the floor's
         base.add_geom(
@@ -174,7 +177,8 @@ class CommandController:
         self.done = command == C.NAV_STOP_INDEX
         self.stalled = False
 
-    def update(self, x: float, y: float, yaw: float, dt: float) -> tuple[float, float]:
+    def update(self, x: float, y: float, yaw: float, dt: float, speed: float = 0.0) -> tuple[float, float]:
+        """Wheel speeds for the pose now; `speed` [m/s] is the measured forward speed of the base."""
         cfg = self.config
         self.t += dt
         heading_err = wrap(self.yaw_goal - yaw)
@@ -195,6 +199,10 @@ class CommandController:
         dv, dw = cfg.accel * dt, cfg.yaw_accel * dt
         self.v = max(self.v - dv, min(self.v + dv, v_goal))
         self.w = max(self.w - dw, min(self.w + dw, w_goal))
+        # Traction control: never ask the wheels for much more speed than the base has. Against an obstacle
+        # the servos would otherwise saturate both wheels and lose the differential that holds the heading,
+        # and the base would swing round into the wall instead of sliding along it.
+        self.v = max(speed - TRACTION_MARGIN, min(speed + TRACTION_MARGIN, self.v))
         if progress > self.best + cfg.stall_progress:
             self.best, self.best_t = progress, self.t
         if reached:
@@ -205,3 +213,15 @@ class CommandController:
             self.v = self.w = 0.0
         half = self.w * WHEEL_SEPARATION / 2
         return (self.v - half) / WHEEL_RADIUS, (self.v + half) / WHEEL_RADIUS
+
+    def hold(self, x: float, y: float, yaw: float) -> tuple[float, float]:
+        """Wheel speeds that hold a reached command's goal while the base comes to rest (the contacts'
+        compliance would otherwise let it spring back a fraction of a degree); zero after a stall."""
+        if self.stalled or self.command == C.NAV_STOP_INDEX:
+            return 0.0, 0.0
+        w = HOLD_GAIN * wrap(self.yaw_goal - yaw)
+        v = 0.0
+        if self.command == C.NAV_FORWARD_INDEX:
+            v = HOLD_GAIN * (self.config.forward - ((x - self.x0) * self.hx + (y - self.y0) * self.hy))
+        half = w * WHEEL_SEPARATION / 2
+        return (v - half) / WHEEL_RADIUS, (v + half) / WHEEL_RADIUS

@@ -159,6 +159,13 @@ class NavEnv(gym.Env):
         super().reset(seed=seed)
         self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31 - 1))
         world, episode = sample_episode(self.config.split, self.episode_seed)
+        return self.start_episode(world, episode)
+
+    def start_episode(self, world: World, episode: NavEpisode):
+        """Start `episode` in `world` (what `reset` does with the sampled ones; tests and tools pass their
+        own, e.g. a hand-built house). -> (observation, info)"""
+        if self.episode_seed is None:
+            self.episode_seed = episode.seed
         self._set_world(world)
         language = write_instruction(self.config.style, world, episode, self.episode_seed)
         self.layout = NavTask(episode, language)
@@ -268,19 +275,21 @@ class NavEnv(gym.Env):
         warnings_before = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
         ctrl.start(command, *self.pose())
         dt = PHYSICS_DT * CONTROL_DECIMATION
-        while not ctrl.done:
-            w_left, w_right = ctrl.update(
-                float(q[a]), float(q[a + 1]), yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6])), dt
-            )
-            d.ctrl[left], d.ctrl[right] = w_left, w_right
-            mujoco.mj_step(m, d, CONTROL_DECIMATION)
-        d.ctrl[left] = d.ctrl[right] = 0.0
         v = d.qvel
         b = self._dadr
+        while not ctrl.done:
+            yaw = yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6]))
+            speed = float(v[b]) * math.cos(yaw) + float(v[b + 1]) * math.sin(yaw)  # forward speed [m/s]
+            w_left, w_right = ctrl.update(float(q[a]), float(q[a + 1]), yaw, dt, speed)
+            d.ctrl[left], d.ctrl[right] = w_left, w_right
+            mujoco.mj_step(m, d, CONTROL_DECIMATION)
         for _ in range(SETTLE_MAX_STEPS // CONTROL_DECIMATION):  # come to rest before the observation
             if abs(v[b]) + abs(v[b + 1]) < REST_SPEED and abs(v[b + 5]) < 2 * REST_SPEED:
                 break
+            yaw = yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6]))
+            d.ctrl[left], d.ctrl[right] = ctrl.hold(float(q[a]), float(q[a + 1]), yaw)
             mujoco.mj_step(m, d, CONTROL_DECIMATION)
+        d.ctrl[left] = d.ctrl[right] = 0.0
         mujoco.mj_forward(m, d)  # kinematics of the final state: observation, metrics and mj_getState agree
         self._track.collisions += ctrl.stalled
         warnings_after = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]

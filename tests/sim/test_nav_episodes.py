@@ -32,7 +32,7 @@ def test_same_seed_gives_the_same_episode_and_instructions():
 
 
 def test_val_seen_uses_training_houses_with_new_episodes():
-    (w_train, e_train), (w_seen, e_seen) = sample_episode("train", 5), sample_episode("val_seen", 5)
+    (_, e_train), (w_seen, e_seen) = sample_episode("train", 5), sample_episode("val_seen", 5)
     assert w_seen.house.split == "train" and e_seen.house_index == e_train.house_index
     assert e_seen.to_dict() != e_train.to_dict()
     assert sample_episode("val_unseen", 5)[0].house.split == "val_unseen"

@@ -1,0 +1,235 @@
+"""The navigation envs: gymnasium contract, determinism, bad actions, the commands on the dynamics, the
+collision behaviour, the step cap and early stops."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from onevla.errors import ActionError, ConfigError
+from onevla.sim import contracts as C
+from onevla.sim.nav.base_robot import CHASSIS_RADIUS
+from onevla.sim.nav.episodes import NavEpisode
+from onevla.sim.nav.house import DOOR_WIDTH, WALL_HALF, Door, House, Room
+from onevla.sim.nav.world import build_world
+from onevla.sim.registration import NAV_ENV_IDS
+
+FAST = {"image_size": 56}
+
+
+def command(index: int) -> np.ndarray:
+    """A unified action whose argmax over dims 0-3 is `index`, with junk in the manipulation dims."""
+    a = np.full(C.ACTION_DIM, 0.3, dtype=np.float32)
+    a[C.NAV_SLICE] = 0.1
+    a[index] = 0.9
+    return a
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("OneVLA/Nav-R2R-v0", **FAST)
+    yield e
+    e.close()
+
+
+@pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is")
+@pytest.mark.parametrize("env_id", list(NAV_ENV_IDS))
+def test_gymnasium_env_checker_passes(env_id):
+    """With render_mode="rgb_array" so the render check runs; the state Box is unbounded by design."""
+    e = gym.make(env_id, render_mode="rgb_array", **FAST)
+    try:
+        check_env(e.unwrapped)
+    finally:
+        e.close()
+
+
+def test_observation_follows_the_contract(env):
+    obs, info = env.reset(seed=3)
+    assert set(obs) == set(C.OBS_KEYS) and obs[C.OBS_TASK] == C.TASK_NAVI
+    assert (
+        obs[C.OBS_IMAGES][C.CAM_EGO].shape == (56, 56, 3) and obs[C.OBS_IMAGES][C.CAM_EGO].dtype == np.uint8
+    )
+    assert obs[C.OBS_STATE].shape == (C.STATE_DIM,) and not obs[C.OBS_STATE].any()  # nav state: zeros
+    assert obs[C.OBS_INSTRUCTION] and len(obs[C.OBS_INSTRUCTION]) <= C.MAX_INSTRUCTION_LEN
+    for key in C.NAV_METRIC_KEYS:
+        assert key in info
+    assert not info[C.INFO_SUCCESS] and info[C.INFO_ELAPSED_STEPS] == 0
+
+
+def _rollout(e, seed: int, actions) -> list:
+    obs, info = e.reset(seed=seed)
+    out = [(obs[C.OBS_IMAGES][C.CAM_EGO].copy(), info)]
+    for a in actions:
+        obs, r, term, trunc, info = e.step(a)
+        out.append((obs[C.OBS_IMAGES][C.CAM_EGO].copy(), r, term, trunc, info))
+    return out
+
+
+def test_same_seed_in_two_envs_gives_identical_episodes():
+    rng = np.random.default_rng(0)
+    actions = [command(int(k)) for k in rng.integers(0, 3, 25)]
+    a, b = (gym.make("OneVLA/Nav-RxR-v0", **FAST) for _ in range(2))
+    try:
+        for x, y in zip(_rollout(a, 9, actions), _rollout(b, 9, actions), strict=True):
+            assert np.array_equal(x[0], y[0]) and x[1:] == y[1:]
+    finally:
+        a.close()
+        b.close()
+
+
+def test_reset_is_a_function_of_the_seed_alone(env):
+    first = _rollout(env, 42, [command(0)] * 3)
+    _rollout(env, 7, [command(1)] * 2)
+    again = _rollout(env, 42, [command(0)] * 3)
+    for x, y in zip(first, again, strict=True):
+        assert np.array_equal(x[0], y[0]) and x[1:] == y[1:]
+
+
+@pytest.mark.parametrize("bad", [np.full(11, np.nan), np.array([1, 0, 0, np.inf, *[0] * 7])])
+def test_non_finite_action_is_rejected_before_the_simulator(env, bad):
+    env.reset(seed=1)
+    base = env.unwrapped
+    before = base.physics_state()
+    with pytest.raises(ActionError, match="non-finite"):
+        env.step(bad)
+    assert np.array_equal(before, base.physics_state())
+
+
+@pytest.mark.parametrize("shape", [(4,), (10,), (1, 11)])
+def test_wrong_shape_action_names_expected_and_given(env, shape):
+    env.reset(seed=1)
+    with pytest.raises(ActionError) as exc:
+        env.step(np.zeros(shape, dtype=np.float32))
+    assert "(11,)" in str(exc.value) and str(shape) in str(exc.value)
+
+
+def test_commands_move_the_base_on_the_dynamics(env):
+    """FORWARD 0.25 m and TURN 15 degrees within the controller's tolerances; manipulation dims ignored;
+    STOP ends the episode without moving."""
+    env.reset(seed=0)
+    base = env.unwrapped
+    base.place_base(*_open_spot(base), 0.3)
+    x0, y0, yaw0 = base.pose()
+    env.step(command(C.NAV_FORWARD_INDEX))
+    x1, y1, yaw1 = base.pose()
+    assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(0.25, abs=0.005)
+    assert math.atan2(y1 - y0, x1 - x0) == pytest.approx(yaw0, abs=math.radians(1))
+    env.step(command(C.NAV_TURN_LEFT_INDEX))
+    assert math.degrees(base.pose()[2] - yaw1) == pytest.approx(15, abs=0.5)
+    _, yaw2 = base.pose()[:2], base.pose()[2]
+    env.step(command(C.NAV_TURN_RIGHT_INDEX))
+    assert math.degrees(base.pose()[2] - yaw2) == pytest.approx(-15, abs=0.5)
+    pose = base.pose()
+    _, _, terminated, truncated, info = env.step(command(C.NAV_STOP_INDEX))
+    assert terminated and not truncated and info[C.INFO_STOPPED] and base.pose() == pose
+
+
+def test_turn_angle_of_30_degrees_is_an_option():
+    e = gym.make("OneVLA/Nav-R2R-v0", turn_deg=30, **FAST)
+    try:
+        e.reset(seed=0)
+        yaw = e.unwrapped.pose()[2]
+        e.step(command(C.NAV_TURN_LEFT_INDEX))
+        assert math.degrees(e.unwrapped.pose()[2] - yaw) == pytest.approx(30, abs=0.5)
+    finally:
+        e.close()
+
+
+def _open_spot(base) -> tuple[float, float]:
+    """A point with a metre of free floor around it in the current house."""
+    grid = base.world.grid
+    cells = np.argwhere((grid.clearance >= 1.0) & (base.world.room_of_cell >= 0))
+    return tuple(grid.centre(*cells[len(cells) // 2]))
+
+
+def test_random_commands_never_take_the_base_through_a_wall(env):
+    """A few hundred random commands: the chassis never sinks into an obstacle, and every change of room
+    happens through a doorway."""
+    rng = np.random.default_rng(1)
+    for seed in (2, 5):
+        env.reset(seed=seed)
+        base = env.unwrapped
+        house, grid = base.world.house, base.world.grid
+        prev = np.array(base.pose()[:2])
+        for _ in range(150):
+            env.step(command(int(rng.choice(3, p=[0.7, 0.15, 0.15]))))
+            xy = np.array(base.pose()[:2])
+            assert float(grid.clearance_at(xy)) >= CHASSIS_RADIUS - 0.015, (seed, xy)
+            r0, r1 = house.room_at(prev), house.room_at(xy)
+            if r0 is not None and r1 is not None and r0 != r1:
+                door = next(d for d in house.doors if set(d.rooms) == {r0, r1})
+                mid = (prev + xy) / 2
+                assert np.linalg.norm(mid - np.array(door.centre)) < DOOR_WIDTH, (seed, prev, xy)
+            prev = xy
+        assert base._track.collisions > 0  # the walk met walls, so the check above meant something
+
+
+@pytest.fixture(scope="module")
+def hall():
+    """A hand-built house: an empty 8 x 5 m hall with a doorway into a 4 x 5 m office."""
+    house = House("train", 0, 0, 0, (12.0, 5.0),
+                  (Room(0, "hallway", (0, 0, 8, 5), "grey tile", "white"),
+                   Room(1, "office", (8, 0, 12, 5), "dark wood", "grey")),
+                  (Door((0, 1), (8.0, 2.5), 1),))  # fmt: skip
+    episode = NavEpisode("train", 0, 0, 0, (2.0, 2.5, 0.0), (10.0, 2.5), 1, None,
+                         np.array([[2.0, 2.5], [10.0, 2.5]]), 8.0)  # fmt: skip
+    return build_world(house), episode
+
+
+def _drive_at_wall(env, hall, incidence_deg: float, distance: float, steps: int = 6):
+    """Drive FORWARD at the hall's south wall from `distance` [m] (centre to the wall's face), meeting it at
+    `incidence_deg` (90: head on). -> (along-wall travel [m], smallest centre-to-face gap [m], collisions)"""
+    base = env.unwrapped
+    base.start_episode(*hall)
+    base.place_base(2.0, WALL_HALF + distance, -math.radians(incidence_deg))
+    gaps = []
+    for _ in range(steps):
+        _, _, _, _, info = env.step(command(C.NAV_FORWARD_INDEX))
+        gaps.append(base.pose()[1] - WALL_HALF)
+    return base.pose()[0] - 2.0, min(gaps), info[C.INFO_COLLISIONS]
+
+
+def test_base_stops_against_a_wall_met_head_on(env, hall):
+    along, gap, collisions = _drive_at_wall(env, hall, 90, 0.6)
+    assert abs(along) < 0.02 and gap == pytest.approx(CHASSIS_RADIUS, abs=0.01) and collisions >= 3
+
+
+def test_base_slides_along_a_wall_met_at_a_shallow_angle(env, hall):
+    along, gap, collisions = _drive_at_wall(env, hall, 20, 0.35)
+    assert along > 0.6 and gap > CHASSIS_RADIUS - 0.01 and collisions >= 1
+
+
+def test_step_cap_and_early_stop_options():
+    def run(**kwargs):
+        e = gym.make("OneVLA/Nav-R2R-v0", **FAST, **kwargs)
+        try:
+            e.reset(seed=4)
+            for k in range(1, 40):
+                _, _, term, trunc, info = e.step(command(C.NAV_TURN_LEFT_INDEX))  # spins: no progress
+                if term or trunc:
+                    return k, term, trunc, info
+        finally:
+            e.close()
+        return None
+
+    assert run(max_steps=5)[:3] == (5, False, True)
+    k, term, trunc, info = run(force_stop_after=7)
+    assert (k, term, trunc) == (7, True, False) and info["forced_stop"] and info[C.INFO_STOPPED]
+    k, term, _, info = run(stop_after_no_progress=4)
+    assert (k, term) == (4, True) and info["forced_stop"]
+    cap, _, trunc, _ = run(relative_cap=1.0)
+    assert trunc and cap >= 12  # about the reference length in FORWARD steps (episodes are 3 m or more)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "valid"),
+    [("style", "cvdn", "r2r"), ("split", "test", "val_unseen"), ("turn_deg", 20, "30"),
+     ("image_size", 100, "28"), ("cameras", ("wrist",), "ego"), ("max_steps", 0, "positive"),
+     ("force_stop_after", 0, "positive"), ("relative_cap", 0.5, ">= 1"), ("success_radius", 0, "positive")],
+)  # fmt: skip
+def test_bad_config_value_is_a_config_error(field, value, valid):
+    with pytest.raises(ConfigError) as exc:
+        gym.make("OneVLA/Nav-R2R-v0", **{field: value})
+    assert field in str(exc.value) and valid in str(exc.value)
