@@ -25,7 +25,7 @@ def dataset(tmp_path_factory):
 
 
 def test_generated_navigation_dataset_checks(dataset):
-    root, config, report = dataset
+    root, _, report = dataset
     assert report["written"] == 2 and check_dataset(root) == []
     reader = DatasetReader(root)
     assert reader.fps == 1 and reader.info["robot_type"] == "diffdrive"
@@ -65,5 +65,5 @@ def test_a_generated_navigation_episode_replays_to_its_images(dataset):
 
 
 def test_rerun_skips_committed_episodes(dataset):
-    root, config, _ = dataset
+    _, config, _ = dataset
     assert generate(config)["attempted"] == 0
