@@ -1,5 +1,6 @@
 """The shortest-path expert: reaches the goal, labels are one-hot unified actions with reasoning, its
-perturbation executes random commands while the labels stay clean, and info's metrics agree with metrics.py."""
+perturbation executes random commands while the labels stay clean, and info's metrics agree with
+metrics.py."""
 
 import gymnasium as gym
 import numpy as np
