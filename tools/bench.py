@@ -14,6 +14,10 @@ ratio above its goal on any machine.
   of the IK problems the measured steps posed (inside a step, right after rendering, the same solve takes
   about twice as long here: recorded as `ik_in_step_ms` in the blocks).
 
+- `nav_step_overhead`: the navigation env's `step` over its bare pieces (the same `mj_step` calls from the
+  same state with the wheel commands the step issued, and a bare render of the egocentric camera), and
+  `nav_render_ms`: milliseconds per egocentric frame as the env renders it (see `_nav_bench`).
+
 Blocks interleave the env and the bare pieces step by step so machine noise hits both; each block gives a
 ratio and the metric is the median over blocks.
 """
@@ -34,6 +38,10 @@ from onevla.sim.tasks import get_task
 GOALS = {"env_step_overhead": 1.05, "render_overhead": 1.1, "ik_ms": 0.15}  # value <= goal is ok
 MIN_GOALS = {"datagen_scaling_2w": 1.8}  # value >= goal is ok
 UNITS = {"env_step_overhead": "ratio", "render_overhead": "ratio", "ik_ms": "ms"}
+# Navigation (measured when nav_steps > 0): env.step over its bare pieces, and the egocentric render.
+NAV_GOALS = {"nav_step_overhead": 1.05, "nav_render_ms": 10.0}
+NAV_UNITS = {"nav_step_overhead": "ratio", "nav_render_ms": "ms"}
+NAV_ENV_ID = "OneVLA/Nav-R2R-v0"
 ROBOT = "WidowX"  # the env ids are "OneVLA/<robot>-<task>-v0"
 SEED = 0  # first episode seed; each later episode takes the next one
 WARMUP_STEPS = 3  # untimed env steps (and replays) before the first block: caches, lazy allocations
@@ -51,6 +59,7 @@ class BenchConfig:
     blocks: int = 5  # interleaved repetitions; each metric is the median over blocks
     json: str | None = None  # path for the results as JSON (parent folders are created); None: print only
     datagen_episodes: int = 4  # episodes per task recorded with 1 and then 2 workers (0: skip datagen)
+    nav_steps: int = 60  # navigation env steps per measured block, driven by its expert (0: skip navigation)
 
     def __post_init__(self):
         from onevla.sim.bridge_env import BridgeEnvConfig
@@ -59,6 +68,8 @@ class BenchConfig:
         for name in ("steps", "blocks"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"BenchConfig.{name} must be at least 1; got {getattr(self, name)}")
+        if self.nav_steps < 0:
+            raise ConfigError(f"BenchConfig.nav_steps must be >= 0; got {self.nav_steps}")
         if self.datagen_episodes < 0:
             raise ConfigError(f"BenchConfig.datagen_episodes must be >= 0; got {self.datagen_episodes}")
         if self.json is not None and not self.json.strip():
@@ -257,6 +268,12 @@ def run_bench(config: BenchConfig) -> dict:
             value = statistics.median(blocks[name])
         value = float(value)
         metrics[name] = {"value": value, "goal": goal, "ok": bool(value <= goal), "unit": UNITS[name]}
+    if config.nav_steps:
+        nav_blocks = _nav_bench(config)
+        blocks.update(nav_blocks)
+        for name, goal in NAV_GOALS.items():
+            value = float(statistics.median(nav_blocks[name]))
+            metrics[name] = {"value": value, "goal": goal, "ok": bool(value <= goal), "unit": NAV_UNITS[name]}
     datagen = _datagen(config) if config.datagen_episodes else {}
     if datagen:
         rate_1w, rate_2w = datagen["steady_episodes_per_s"]
@@ -277,6 +294,83 @@ def run_bench(config: BenchConfig) -> dict:
         "config": asdict(config),
         "versions": _versions(),
     }
+
+
+def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
+    """`nav_step_overhead`: NavEnv.step over its bare pieces, replayed on the same model from the same
+    physics state with a separate MjData: the same `mj_step` calls (same chunks, same wheel commands, which
+    the env logs) and a bare shadowless render of the egocentric camera. Everything else a step does (action
+    checks, the wheel-level controller, the metrics, the observation) is the overhead. `nav_render_ms`: the
+    env's own render of one egocentric frame, the median per block."""
+    import gymnasium as gym
+    import mujoco
+
+    from onevla.sim import contracts as C
+    from onevla.sim.nav.expert import NavExpert
+    from onevla.sim.nav.nav_env import CONTROL_DECIMATION
+
+    env = gym.make(NAV_ENV_ID, image_size=config.image_size, split="val_unseen")
+    base = env.unwrapped
+    expert = NavExpert(base)
+    sig = mujoco.mjtState.mjSTATE_INTEGRATION
+    blocks: dict[str, list[float]] = {"nav_step_overhead": [], "nav_render_ms": [], "nav_env_step_s": [],
+                                      "nav_physics_s": [], "nav_bare_render_s": []}  # fmt: skip
+    seed = SEED
+    renderer = data = model = state = None
+    try:
+        obs, _ = env.reset(seed=seed)
+        expert.reset(seed)
+        for block in range(config.blocks + 1):  # block 0 warms up (caches, the renderer)
+            t_env = t_phys = t_rend = 0.0
+            for _ in range(config.nav_steps):
+                if model is not base.model:  # a new house: its own data and renderer for the bare pieces
+                    model = base.model
+                    data = mujoco.MjData(model)
+                    if renderer is not None:
+                        renderer.close()
+                    renderer = mujoco.Renderer(model, config.image_size, config.image_size)
+                    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+                    state = np.empty(mujoco.mj_stateSize(model, sig))
+                action = expert.act(obs).action
+                mujoco.mj_getState(model, base.data, state, sig)
+                base.ctrl_log = []
+                t0 = time.perf_counter()
+                obs, _, terminated, truncated, _ = env.step(action)
+                t_env += time.perf_counter() - t0
+                log, base.ctrl_log = base.ctrl_log, None
+                mujoco.mj_setState(model, data, state, sig)
+                left, right = (model.actuator(w).id for w in ("left_wheel", "right_wheel"))
+                t0 = time.perf_counter()
+                for w_left, w_right in log:
+                    data.ctrl[left], data.ctrl[right] = w_left, w_right
+                    mujoco.mj_step(model, data, CONTROL_DECIMATION)
+                mujoco.mj_forward(model, data)
+                t_phys += time.perf_counter() - t0
+                t0 = time.perf_counter()
+                renderer.update_scene(base.data, camera=C.CAM_EGO)
+                renderer.render()
+                t_rend += time.perf_counter() - t0
+                if terminated or truncated:
+                    seed += 1
+                    obs, _ = env.reset(seed=seed)
+                    expert.reset(seed)
+            frames = []
+            for _ in range(RENDER_REPS):
+                t0 = time.perf_counter()
+                base._render(C.CAM_EGO)
+                frames.append(time.perf_counter() - t0)
+            if block == 0:
+                continue
+            blocks["nav_step_overhead"].append(t_env / (t_phys + t_rend))
+            blocks["nav_render_ms"].append(1e3 * statistics.median(frames))
+            blocks["nav_env_step_s"].append(t_env)
+            blocks["nav_physics_s"].append(t_phys)
+            blocks["nav_bare_render_s"].append(t_rend)
+    finally:
+        if renderer is not None:
+            renderer.close()
+        env.close()
+    return blocks
 
 
 def _datagen(config: BenchConfig) -> dict:

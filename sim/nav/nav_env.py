@@ -135,6 +135,9 @@ class NavEnv(gym.Env):
         self.episode_seed: int | None = None
         self._field: np.ndarray | None = None
         self._track = _Track()
+        self.ctrl_log: list | None = (
+            None  # when a list, each control update's wheel speeds are appended (bench)
+        )
         # A model from the start (house 0 of the split), so that the state size and the cameras are known
         # before the first reset; every house's model has the same state layout (the base is the only body
         # that moves).
@@ -282,12 +285,16 @@ class NavEnv(gym.Env):
             speed = float(v[b]) * math.cos(yaw) + float(v[b + 1]) * math.sin(yaw)  # forward speed [m/s]
             w_left, w_right = ctrl.update(float(q[a]), float(q[a + 1]), yaw, dt, speed)
             d.ctrl[left], d.ctrl[right] = w_left, w_right
+            if self.ctrl_log is not None:
+                self.ctrl_log.append((w_left, w_right))
             mujoco.mj_step(m, d, CONTROL_DECIMATION)
         for _ in range(SETTLE_MAX_STEPS // CONTROL_DECIMATION):  # come to rest before the observation
             if abs(v[b]) + abs(v[b + 1]) < REST_SPEED and abs(v[b + 5]) < 2 * REST_SPEED:
                 break
             yaw = yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6]))
             d.ctrl[left], d.ctrl[right] = ctrl.hold(float(q[a]), float(q[a + 1]), yaw)
+            if self.ctrl_log is not None:
+                self.ctrl_log.append((float(d.ctrl[left]), float(d.ctrl[right])))
             mujoco.mj_step(m, d, CONTROL_DECIMATION)
         d.ctrl[left] = d.ctrl[right] = 0.0
         mujoco.mj_forward(m, d)  # kinematics of the final state: observation, metrics and mj_getState agree
