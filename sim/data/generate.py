@@ -75,10 +75,11 @@ class GenerateConfig:
         for name in ("noise_pos", "noise_rot", "frames_after_done", "vqa_per_frame"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
-        from onevla.sim.data.vqa import VQA_TYPES
+        from onevla.sim.data.vqa import VQA_TYPES, _nav_types
 
-        if self.vqa_per_frame > len(VQA_TYPES):
-            raise ConfigError(f"vqa_per_frame must be at most {len(VQA_TYPES)} (the question types); got "
+        types = _nav_types() if suite.task_type == C.TASK_NAVI else VQA_TYPES
+        if self.vqa_per_frame > len(types):
+            raise ConfigError(f"vqa_per_frame must be at most {len(types)} (the question types); got "
                               f"{self.vqa_per_frame}")  # fmt: skip
 
     def items(self) -> list[tuple[str, int]]:
