@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onevla.assets.furniture import FURNITURE, SAID_COLOUR
+from onevla.errors import SceneError
+from onevla.sim.contracts import MAX_INSTRUCTION_LEN
 from onevla.sim.nav.episodes import NavEpisode, footprint_distance
 from onevla.sim.nav.world import World
 
@@ -256,7 +258,9 @@ def _metres(d: float) -> str:
     )
 
 
-def _rxr(w: _Writer, a: PathAnalysis) -> str:
+def _rxr(w: _Writer, a: PathAnalysis, compact: bool = False) -> str:
+    """`compact`: at most one landmark per room (for paths whose full description would not fit
+    MAX_INSTRUCTION_LEN)."""
     house = w.world.house
     segs = a.segments
     out = []
@@ -312,6 +316,8 @@ def _rxr(w: _Writer, a: PathAnalysis) -> str:
                     f"on your {ps[0].side}" if len(sides) == 1 and ps[0].side != "ahead" else "along the way"
                 )
                 details.append(f"{['', '', 'two', 'three', 'four'][min(len(ps), 4)]} {kind}s {where}")
+        if compact:
+            details = details[:1]
         if details:
             phrase += (
                 f", {w.pick(('passing', 'going past', 'keeping'))} "
@@ -347,9 +353,14 @@ def _rxr(w: _Writer, a: PathAnalysis) -> str:
 
 def write_instruction(style: str, world: World, episode: NavEpisode, seed: int) -> Instruction:
     """The instruction of an episode in `style`, the same for the same (style, world, episode, seed)."""
-    rng = np.random.default_rng([seed, STYLES.index(style), 4242])
-    writer = _Writer(world, episode, rng, style)
     analysis = analyse_path(world, episode)
-    text = _r2r(writer, analysis) if style == "r2r" else _rxr(writer, analysis)
-    writer.instruction.text = " ".join(text.split())
-    return writer.instruction
+    for compact in (False, True):
+        rng = np.random.default_rng([seed, STYLES.index(style), 4242])
+        writer = _Writer(world, episode, rng, style)
+        text = _r2r(writer, analysis) if style == "r2r" else _rxr(writer, analysis, compact)
+        writer.instruction.text = " ".join(text.split())
+        if len(writer.instruction.text) <= MAX_INSTRUCTION_LEN:
+            return writer.instruction
+    n = len(writer.instruction.text)
+    raise SceneError(f"the {style} instruction of {episode.split} seed {episode.seed} has {n} characters, "
+                     f"more than {MAX_INSTRUCTION_LEN}")  # fmt: skip
