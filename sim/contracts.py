@@ -100,6 +100,8 @@ INFO_REFERENCE_LENGTH = "reference_length"  # [m] geodesic shortest-path length 
 INFO_STOPPED = "stopped"  # the agent called STOP (or an early-stop rule forced it)
 INFO_COLLISIONS = "collisions"  # commands that ended stalled against an obstacle so far
 INFO_COMMAND = "command"  # name of the command the last step executed (NAV_COMMANDS)
+INFO_FORCED_STOP = "forced_stop"  # an early-stop rule, not the agent, ended the episode with STOP
+INFO_ROOM = "room"  # type of the room the base is in (None in a doorway's wall line)
 NAV_METRIC_KEYS = (INFO_DISTANCE_TO_GOAL, INFO_ORACLE_SUCCESS, INFO_PATH_LENGTH, INFO_SPL, INFO_NDTW,
                    INFO_SDTW, INFO_REFERENCE_LENGTH)  # fmt: skip
 

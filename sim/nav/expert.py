@@ -128,16 +128,6 @@ class NavExpert:
             return True
         return self.env.world.grid.segment_navigable(a + d * (0.1 / n), b)
 
-    def _forward_ok(self, x: float, y: float, yaw: float, dist: float) -> bool:
-        env = self.env
-        step = env.commands.forward
-        ahead = np.array([x + step * math.cos(yaw), y + step * math.sin(yaw)])
-        mid = np.array([x + 0.5 * step * math.cos(yaw), y + 0.5 * step * math.sin(yaw)])
-        clear = env.world.grid.clearance_at(np.stack([mid, ahead]))
-        return (
-            bool(np.all(clear >= CHASSIS_RADIUS + self.config.safety)) and env.distance_to_goal(ahead) < dist
-        )
-
     # --- policy ---------------------------------------------------------------------------------------
     def plan(self) -> tuple[int, str]:
         """The clean command and its reasoning at the current state.

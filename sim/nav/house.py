@@ -123,10 +123,6 @@ class Piece:
         w, d, _ = FURNITURE[self.type].size
         return _rect_corners(np.array(self.pos), w / 2, d / 2, self.yaw)
 
-    def front(self) -> np.ndarray:
-        """Unit vector of the piece's front, world."""
-        return np.array([-np.sin(self.yaw), np.cos(self.yaw)])
-
 
 @dataclass(frozen=True)
 class House:

@@ -376,7 +376,7 @@ class NavEnv(gym.Env):
             C.INFO_SDTW: float(success) * ndtw,
             C.INFO_REFERENCE_LENGTH: float(episode.reference_length),
             C.INFO_STOPPED: bool(track.stopped),
-            "forced_stop": bool(track.forced_stop),
+            C.INFO_FORCED_STOP: bool(track.forced_stop),
             C.INFO_COLLISIONS: int(track.collisions),
             C.INFO_COMMAND: track.command,
             C.INFO_ELAPSED_STEPS: track.steps,
@@ -384,7 +384,7 @@ class NavEnv(gym.Env):
             C.INFO_EPISODE_SEED: self.episode_seed,
             C.INFO_CONFIG_INDEX: None,
             C.INFO_INSTRUCTION: self.layout.instruction,
-            "room": self.current_room_type(),
+            C.INFO_ROOM: self.current_room_type(),
         }
 
     def current_room_type(self) -> str | None:

@@ -66,14 +66,6 @@ class NavGrid:
         """Exact distance [m] from points (N, 2) (or one point) to the nearest obstacle footprint."""
         return _clearance(np.atleast_2d(np.asarray(xy, float)), self.obstacles).reshape(np.shape(xy)[:-1])
 
-    def segment_clear(self, a, b, need: float | None = None, step: float = 0.05) -> bool:
-        """Whether a disc of radius `need` (default the inflation) moved from a to b touches no obstacle."""
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
-        points = a + np.linspace(0, 1, n)[:, None] * (b - a)
-        need = self.inflation if need is None else need
-        return bool(np.all(self.clearance_at(points) >= need - 1e-9))
-
     def segment_navigable(self, a, b, step: float = 0.05) -> bool:
         """Whether every point of the segment a -> b lies in a navigable cell (the fast check plans use; the
         plan margin covers the cell discretisation)."""

@@ -185,7 +185,3 @@ def _add_piece(world, piece) -> None:
             conaffinity=0,
             group=VISUAL_GROUP,
         )
-
-
-def compile_house(house: House) -> mujoco.MjModel:
-    return build_spec(house).compile()

@@ -34,7 +34,6 @@ def check_split(split: str) -> None:
 @dataclass
 class World:
     house: House
-    spec_xml: str  # the compiled MJCF (the scene description a replay or a viewer can load)
     model: mujoco.MjModel
     grid: NavGrid
     room_of_cell: np.ndarray  # (H, W) int room index of each cell (-1 outside every room)
@@ -96,4 +95,4 @@ def build_world(house: House) -> World:
             raise SceneError(
                 f"room {room.index} ({room.type}) has {n} reachable cells, fewer than {MIN_NAVIGABLE_CELLS}"
             )
-    return World(house, spec.to_xml(), model, grid, room_of_cell, reachable)
+    return World(house, model, grid, room_of_cell, reachable)

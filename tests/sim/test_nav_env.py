@@ -216,9 +216,9 @@ def test_step_cap_and_early_stop_options():
 
     assert run(max_steps=5)[:3] == (5, False, True)
     k, term, trunc, info = run(force_stop_after=7)
-    assert (k, term, trunc) == (7, True, False) and info["forced_stop"] and info[C.INFO_STOPPED]
+    assert (k, term, trunc) == (7, True, False) and info[C.INFO_FORCED_STOP] and info[C.INFO_STOPPED]
     k, term, _, info = run(stop_after_no_progress=4)
-    assert (k, term) == (4, True) and info["forced_stop"]
+    assert (k, term) == (4, True) and info[C.INFO_FORCED_STOP]
     cap, _, trunc, _ = run(relative_cap=1.0)
     assert trunc and cap >= 12  # about the reference length in FORWARD steps (episodes are 3 m or more)
 

@@ -9,7 +9,7 @@ from onevla.assets.furniture import UNSEEN_COMBOS
 from onevla.assets.rooms import ROOM_TYPES
 from onevla.errors import ConfigError, SceneError
 from onevla.sim.nav.base_robot import CHASSIS_RADIUS
-from onevla.sim.nav.house import MAX_ROOMS, MIN_ROOMS, HouseConfig, generate_house
+from onevla.sim.nav.house import MAX_ROOMS, MIN_ROOMS, House, HouseConfig, generate_house
 from onevla.sim.nav.world import build_world, house_seed, load_world
 
 N_HOUSES = 40  # generated per test (about 15 ms each)
@@ -29,6 +29,7 @@ def test_same_seed_gives_the_same_house_and_another_seed_another():
     a = load_world("train", 3).house
     b = generate_house("train", 3, house_seed("train", 3), attempt=a.attempt)
     assert a.to_dict() == b.to_dict()
+    assert House.from_dict(a.to_dict()) == a  # the scene description an episode stores rebuilds it
     assert load_world("train", 4).house.to_dict() != a.to_dict()
 
 
