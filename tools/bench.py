@@ -299,15 +299,15 @@ def run_bench(config: BenchConfig) -> dict:
 def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
     """`nav_step_overhead`: NavEnv.step over its bare pieces, replayed on the same model from the same
     physics state with a separate MjData: the same `mj_step` calls (same chunks, same wheel commands, which
-    the env logs) and a bare shadowless render of the egocentric camera. Everything else a step does (action
-    checks, the wheel-level controller, the metrics, the observation) is the overhead. `nav_render_ms`: the
+    the env logs) and a bare shadowless render of the egocentric camera (same geom groups). Everything else
+    a step does (action checks, the wheel-level controller, the metrics, the observation) is the overhead. `nav_render_ms`: the
     env's own render of one egocentric frame, the median per block."""
     import gymnasium as gym
     import mujoco
 
     from onevla.sim import contracts as C
     from onevla.sim.nav.expert import NavExpert
-    from onevla.sim.nav.nav_env import CONTROL_DECIMATION
+    from onevla.sim.nav.nav_env import CONTROL_DECIMATION, EGO_SCENE_OPTION
 
     env = gym.make(NAV_ENV_ID, image_size=config.image_size, split="val_unseen")
     base = env.unwrapped
@@ -347,7 +347,7 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
                 mujoco.mj_forward(model, data)
                 t_phys += time.perf_counter() - t0
                 t0 = time.perf_counter()
-                renderer.update_scene(base.data, camera=C.CAM_EGO)
+                renderer.update_scene(base.data, camera=C.CAM_EGO, scene_option=EGO_SCENE_OPTION)
                 renderer.render()
                 t_rend += time.perf_counter() - t0
                 if terminated or truncated:

@@ -25,13 +25,15 @@ from onevla.sim.nav import metrics as M
 from onevla.sim.nav.base_robot import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
 from onevla.sim.nav.episodes import NavEpisode, sample_episode
 from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
-from onevla.sim.nav.scene import PHYSICS_DT
+from onevla.sim.nav.scene import CEILING_GROUP, PHYSICS_DT
 from onevla.sim.nav.world import World, check_split, load_world
 
 CONTROL_DECIMATION = 4  # physics steps per wheel-controller update (50 Hz control on 200 Hz physics)
 SETTLE_MAX_STEPS = 40  # physics steps (0.2 s) at most for the base to come to rest after a command
 REST_SPEED = 0.01  # [m/s] (and rad/s / 2) at rest
 PROGRESS_EPS = 0.1  # [m] a step makes progress if it beats the best distance to the goal by this much
+EGO_SCENE_OPTION = mujoco.MjvOption()  # MuJoCo's default groups 0-2, plus the ceilings
+EGO_SCENE_OPTION.geomgroup[CEILING_GROUP] = 1
 _DIVERGENCE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -344,7 +346,7 @@ class NavEnv(gym.Env):
             except Exception as exc:  # mujoco raises a FatalError or RuntimeError of its own kind
                 raise render_error(exc) from exc
             self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        self._renderer.update_scene(self.data, camera=camera)
+        self._renderer.update_scene(self.data, camera=camera, scene_option=EGO_SCENE_OPTION)
         return self._renderer.render()
 
     def _update_metrics(self, xy: np.ndarray) -> None:

@@ -16,8 +16,10 @@ from onevla.sim.nav.house import DOOR_HEIGHT, DOOR_WIDTH, WALL_HALF, WALL_HEIGHT
 
 PHYSICS_DT = 0.005  # [s] 200 Hz: a rolling base with soft contacts is stable and accurate at this step
 VISUAL_GROUP = 1  # rendered, never colliding
-CEILING_GROUP = 2  # rendered; a top-down view hides this group
-COLLISION_GROUP = 3  # colliding, not rendered (MuJoCo draws groups 0-2 by default)
+# Ceilings: the egocentric camera draws them (NavEnv enables the group), MuJoCo's default views and the
+# meshcat export (groups < 3) leave them out, so a house can be looked at from above.
+CEILING_GROUP = 3
+COLLISION_GROUP = 4  # colliding, never rendered
 WALL_FRICTION = (0.1, 0.005, 0.0001)  # low, so the base slides along a wall it meets at an angle
 _SHAPES = {
     "box": mujoco.mjtGeom.mjGEOM_BOX,
