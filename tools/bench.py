@@ -300,8 +300,8 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
     """`nav_step_overhead`: NavEnv.step over its bare pieces, replayed on the same model from the same
     physics state with a separate MjData: the same `mj_step` calls (same chunks, same wheel commands, which
     the env logs) and a bare shadowless render of the egocentric camera (same geom groups). Everything else
-    a step does (action checks, the wheel-level controller, the metrics, the observation) is the overhead. `nav_render_ms`: the
-    env's own render of one egocentric frame, the median per block."""
+    a step does (action checks, the wheel-level controller, the metrics, the observation) is the overhead.
+    `nav_render_ms`: the env's own render of one egocentric frame, the median per block."""
     import gymnasium as gym
     import mujoco
 
