@@ -322,6 +322,7 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
         expert.reset(seed)
         for block in range(config.blocks + 1):  # block 0 warms up (caches, the renderer)
             t_env = t_phys = t_rend = 0.0
+            ratios = []  # per step: env.step over its bare pieces
             for _ in range(config.nav_steps):
                 if model is not base.model:  # a new house: its own data and renderer for the bare pieces
                     model = base.model
@@ -336,7 +337,7 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
                 base.ctrl_log = []
                 t0 = time.perf_counter()
                 obs, _, terminated, truncated, _ = env.step(action)
-                t_env += time.perf_counter() - t0
+                dt_env = time.perf_counter() - t0
                 log, base.ctrl_log = base.ctrl_log, None
                 mujoco.mj_setState(model, data, state, sig)
                 left, right = (model.actuator(w).id for w in ("left_wheel", "right_wheel"))
@@ -345,11 +346,13 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
                     data.ctrl[left], data.ctrl[right] = w_left, w_right
                     mujoco.mj_step(model, data, CONTROL_DECIMATION)
                 mujoco.mj_forward(model, data)
-                t_phys += time.perf_counter() - t0
+                dt_phys = time.perf_counter() - t0
                 t0 = time.perf_counter()
                 renderer.update_scene(base.data, camera=C.CAM_EGO, scene_option=EGO_SCENE_OPTION)
                 renderer.render()
-                t_rend += time.perf_counter() - t0
+                dt_rend = time.perf_counter() - t0
+                t_env, t_phys, t_rend = t_env + dt_env, t_phys + dt_phys, t_rend + dt_rend
+                ratios.append(dt_env / (dt_phys + dt_rend))
                 if terminated or truncated:
                     seed += 1
                     obs, _ = env.reset(seed=seed)
@@ -361,7 +364,9 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
                 frames.append(time.perf_counter() - t0)
             if block == 0:
                 continue
-            blocks["nav_step_overhead"].append(t_env / (t_phys + t_rend))
+            # The median step, not the block's sums: on a shared machine one preempted software-GL frame
+            # in either measurement would otherwise decide the block.
+            blocks["nav_step_overhead"].append(statistics.median(ratios))
             blocks["nav_render_ms"].append(1e3 * statistics.median(frames))
             blocks["nav_env_step_s"].append(t_env)
             blocks["nav_physics_s"].append(t_phys)

@@ -3,7 +3,7 @@ on the real dynamics, R2R- or RxR-style instructions, VLN-CE's metrics (DESIGN.m
 
 Each `step` takes the 11-dim unified action, executes argmax over dims 0-3 (FORWARD 0.25 m, TURN_LEFT,
 TURN_RIGHT by `turn_deg`, STOP; the manipulation dims are ignored) with the wheel-level controller of
-base_robot.py at 50 Hz on 200 Hz physics until the command is reached or stalls, lets the base come to rest,
+base_robot.py at 25 Hz on 200 Hz physics until the command is reached or stalls, lets the base come to rest,
 and renders the egocentric camera. STOP ends the episode (terminated). The episode is truncated at
 `max_steps` (VLN-CE's 500), or earlier under the options: the OneVLA release's early stop (STOP forced after
 `force_stop_after` steps, or after `stop_after_no_progress` steps without getting closer to the goal) and a
@@ -28,7 +28,7 @@ from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
 from onevla.sim.nav.scene import CEILING_GROUP, PHYSICS_DT
 from onevla.sim.nav.world import World, check_split, load_world
 
-CONTROL_DECIMATION = 4  # physics steps per wheel-controller update (50 Hz control on 200 Hz physics)
+CONTROL_DECIMATION = 8  # physics steps per wheel-controller update (25 Hz control on 200 Hz physics)
 SETTLE_MAX_STEPS = 40  # physics steps (0.2 s) at most for the base to come to rest after a command
 REST_SPEED = 0.01  # [m/s] (and rad/s / 2) at rest
 PROGRESS_EPS = 0.1  # [m] a step makes progress if it beats the best distance to the goal by this much

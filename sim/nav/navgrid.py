@@ -13,6 +13,7 @@ descend it, then are shortened by line of sight ("string pulling") so that a ref
 a few waypoints whose length is close to the true geodesic.
 """
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -93,7 +94,21 @@ class NavGrid:
     def geodesic(self, field: np.ndarray, xy) -> float:
         """Geodesic distance [m] from a point to the goal of `field`: the best neighbouring cell's distance
         plus the straight line to its centre (a wider search when the point is off the navigable cells)."""
-        i, j = self.cell(xy)
+        x, y = float(xy[0]), float(xy[1])
+        j = math.floor((x - self.origin[0]) / self.res)
+        i = math.floor((y - self.origin[1]) / self.res)
+        H, W = field.shape
+        if 1 <= i < H - 1 and 1 <= j < W - 1:  # the common case, in plain floats (called every step)
+            best = math.inf
+            for a in (i - 1, i, i + 1):
+                cy = self.origin[1] + (a + 0.5) * self.res
+                for b in (j - 1, j, j + 1):
+                    value = field[a, b]
+                    if value < math.inf:
+                        cx = self.origin[0] + (b + 0.5) * self.res
+                        best = min(best, float(value) + math.hypot(cx - x, cy - y))
+            if best < math.inf:
+                return best
         for r in (1, 3, 6):
             i0, i1 = max(i - r, 0), min(i + r + 1, field.shape[0])
             j0, j1 = max(j - r, 0), min(j + r + 1, field.shape[1])
