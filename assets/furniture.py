@@ -162,6 +162,7 @@ COLOURS["steel_grey"] = COLOURS["steel"]
 COLOURS["terracotta_red"] = COLOURS["terracotta"]
 # How a drawn colour is said ("steel_grey" -> "grey").
 SAID_COLOUR = {name: name.replace("steel_", "").replace("terracotta_", "") for name in COLOURS}
+SAID_COLOUR["wood"] = "brown"  # a wood-finished counter or sink is "the brown counter"
 
 # (furniture, colour) pairs that only the `val_unseen` houses use: training never shows them.
 UNSEEN_COMBOS: frozenset[tuple[str, str]] = frozenset({

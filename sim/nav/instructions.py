@@ -65,6 +65,7 @@ class Segment:
 class PathAnalysis:
     segments: list[Segment]
     start_turn: str  # how to face the path's first stretch: "ahead" | "left" | "right" | "around"
+    start_angle: float  # [deg] the turn that faces it (positive: left)
     length: float  # [m] of the reference path
     final_turn: str | None  # the path's last bend before the goal: left | right | None
 
@@ -145,7 +146,7 @@ def analyse_path(world: World, episode: NavEpisode) -> PathAnalysis:
         if n > 3 * lookaround
         else None
     )
-    return PathAnalysis(segments, start_turn, float(s[-1]), final_turn)
+    return PathAnalysis(segments, start_turn, math.degrees(delta), float(s[-1]), final_turn)
 
 
 # --- words ------------------------------------------------------------------------------------------------
@@ -168,7 +169,10 @@ class _Writer:
 
     def room(self, index: int, article: str = "the") -> str:
         self.instruction.refs.append(("room", index))
-        return f"{article} {self.world.house.rooms[index].type}"
+        kind = self.world.house.rooms[index].type
+        if article == "a" and kind[0] in "aeiou":
+            article = "an"
+        return f"{article} {kind}"
 
     def piece(self, index: int) -> str:
         self.instruction.refs.append(("piece", index))
@@ -248,7 +252,7 @@ def _r2r(w: _Writer, a: PathAnalysis) -> str:
 
 
 def _metres(d: float) -> str:
-    if d < 1.25:
+    if d < 1.5:
         return "about a metre"
     n = round(d)
     return (
@@ -278,8 +282,10 @@ def _rxr(w: _Writer, a: PathAnalysis, compact: bool = False) -> str:
                 )
             )
         )
+    elif a.start_turn in ("left", "right") and abs(a.start_angle) < 60:
+        out.append(f"turn {w.pick(('slightly', 'a little'))} to your {a.start_turn}")
     elif a.start_turn in ("left", "right"):
-        out.append(f"turn {w.pick(('slightly', 'a little', ''))} to your {a.start_turn}".replace("  ", " "))
+        out.append(f"turn about {15 * round(abs(a.start_angle) / 15)} degrees to your {a.start_turn}")
     else:
         out.append(
             w.pick(
