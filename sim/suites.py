@@ -1,7 +1,7 @@
 """Suites: named groups of envs with what it takes to evaluate them and to record demonstrations of them.
 
 One registry for eval (`onevla eval --suite`) and data generation (`onevla generate --suite`); one dataset
-per suite and robot. The navigation issue adds its suites here.
+per suite and robot: `bridge` (the WidowX manipulation tasks), `r2r` and `rxr` (navigation, one env each).
 """
 
 from collections.abc import Callable
