@@ -280,24 +280,28 @@ class NavEnv(gym.Env):
         warnings_before = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
         ctrl.start(command, *self.pose())
         dt = PHYSICS_DT * CONTROL_DECIMATION
-        v = d.qvel
-        b = self._dadr
+        v, b = d.qvel, self._dadr
+        wheels = d.ctrl  # a view: bound once, written in place
+        step, log = mujoco.mj_step, self.ctrl_log
+        atan2, cos, sin = math.atan2, math.cos, math.sin
+        # Plain floats and local names: this loop runs about 25 times per command (see `onevla bench`).
         while not ctrl.done:
-            yaw = yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6]))
-            speed = float(v[b]) * math.cos(yaw) + float(v[b + 1]) * math.sin(yaw)  # forward speed [m/s]
-            w_left, w_right = ctrl.update(float(q[a]), float(q[a + 1]), yaw, dt, speed)
-            d.ctrl[left], d.ctrl[right] = w_left, w_right
-            if self.ctrl_log is not None:
-                self.ctrl_log.append((w_left, w_right))
-            mujoco.mj_step(m, d, CONTROL_DECIMATION)
+            x, y, _, qw, qx, qy, qz = q[a : a + 7].tolist()
+            yaw = atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))  # = yaw_of
+            vx, vy = v[b : b + 2].tolist()
+            w_left, w_right = ctrl.update(x, y, yaw, dt, vx * cos(yaw) + vy * sin(yaw))  # forward speed
+            wheels[left], wheels[right] = w_left, w_right
+            if log is not None:
+                log.append((w_left, w_right))
+            step(m, d, CONTROL_DECIMATION)
         for _ in range(SETTLE_MAX_STEPS // CONTROL_DECIMATION):  # come to rest before the observation
             if abs(v[b]) + abs(v[b + 1]) < REST_SPEED and abs(v[b + 5]) < 2 * REST_SPEED:
                 break
-            yaw = yaw_of((q[a + 3], q[a + 4], q[a + 5], q[a + 6]))
-            d.ctrl[left], d.ctrl[right] = ctrl.hold(float(q[a]), float(q[a + 1]), yaw)
-            if self.ctrl_log is not None:
-                self.ctrl_log.append((float(d.ctrl[left]), float(d.ctrl[right])))
-            mujoco.mj_step(m, d, CONTROL_DECIMATION)
+            yaw = yaw_of(q[a + 3 : a + 7].tolist())
+            wheels[left], wheels[right] = ctrl.hold(float(q[a]), float(q[a + 1]), yaw)
+            if log is not None:
+                log.append((float(wheels[left]), float(wheels[right])))
+            step(m, d, CONTROL_DECIMATION)
         d.ctrl[left] = d.ctrl[right] = 0.0
         mujoco.mj_forward(m, d)  # kinematics of the final state: observation, metrics and mj_getState agree
         self._track.collisions += ctrl.stalled
