@@ -33,6 +33,7 @@ class Item:
 class Setup:
     """What every worker needs to build envs and policies, the same in all of them."""
 
+    suite: str  # its Suite names the result keys of an episode
     env_kwargs: dict
     policy_config: object  # onevla.eval.checkpoint_policy.PolicyConfig (picklable)
     out: str  # eval directory (media pages go to out/media/)
@@ -67,6 +68,7 @@ def run_item(item: Item) -> tuple[Item, dict]:
     import onevla.sim.registration  # noqa: F401 (registers the env ids in a fresh worker)
     from onevla.eval.policies import make_policy
     from onevla.eval.rollout import run_episode
+    from onevla.sim.suites import get_suite
 
     setup: Setup = _state["setup"]
     try:
@@ -77,7 +79,7 @@ def run_item(item: Item) -> tuple[Item, dict]:
         if policy is None:
             policy = _state["policies"][item.policy] = make_policy(item.policy, setup.policy_config)
         states = [] if item.media else None
-        result = run_episode(env, policy, item.seed, states=states)
+        result = run_episode(env, policy, item.seed, states=states, suite=get_suite(setup.suite))
         texts = getattr(policy, "texts", None)
         if texts:
             result["cot"] = list(texts)
