@@ -47,18 +47,21 @@ def _init(setup: Setup) -> None:
     _state.update(setup=setup, envs={}, policies={})
 
 
-def crashed_result(item: Item, error: str) -> dict:
+def crashed_result(item: Item, suite_name: str, error: str) -> dict:
+    """The result of an episode that raised: failed, with the suite's result keys at their failure values."""
+    from onevla.sim.suites import get_suite
+
+    suite = get_suite(suite_name)
     return {
         "seed": int(item.seed),
         C.INFO_CONFIG_INDEX: None,
         C.INFO_INSTRUCTION: None,
-        **{key: False for key in ("success", "released_success", "grasped_ever", "moved_correct_obj",
-                                  "moved_wrong_obj")},
+        **{key: False for key in suite.result_flags},
+        **{key: 0.0 for key in suite.result_values},
         "steps": 0,
-        C.INFO_IK_FAILURES: 0,
         C.INFO_FAILURE_REASON: C.FAIL_CRASHED,
         "traceback": error,
-    }  # fmt: skip
+    }
 
 
 def run_item(item: Item) -> tuple[Item, dict]:
@@ -86,7 +89,7 @@ def run_item(item: Item) -> tuple[Item, dict]:
         if states is not None:
             write_media(Path(setup.out), env, item, states)
     except Exception:  # one episode's failure must not take the evaluation down
-        result = crashed_result(item, traceback.format_exc())
+        result = crashed_result(item, setup.suite, traceback.format_exc())
     return item, result
 
 
@@ -135,7 +138,7 @@ def run_items(items: list[Item], workers: int, setup: Setup, on_result: Callable
                 except BrokenProcessPool as e:  # a worker died: its episodes fail, the others rerun
                     item = futures[future]
                     if not broken:
-                        on_result(item, crashed_result(item, f"worker process died: {e}"))
+                        on_result(item, crashed_result(item, setup.suite, f"worker process died: {e}"))
                         broken = True
                     else:
                         pending.append(item)

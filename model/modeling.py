@@ -55,7 +55,6 @@ class OneVLA(nn.Module):
         self._text_start, self._text_end, self._action_start = tok.convert_tokens_to_ids(
             [TEXT_START, TEXT_END, ACTION_START]
         )
-        self._weights_cache: dict = {}
 
     # --- backbone -----------------------------------------------------------------------------------------
     def image_features(self, pixel_values: torch.Tensor, grid_thw: torch.Tensor) -> list[torch.Tensor]:

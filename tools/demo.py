@@ -25,7 +25,7 @@ class DemoConfig:
     out: str = "runs/demo"  # everything goes under here: data/, train/, eval/, demo.json
     episodes: int = 100  # recording attempts per task (expert failures are not written)
     randomization: str = "low"  # training-split randomisation of the recorded scenes (none | low | full)
-    steps: int = 1000  # training steps of the tiny preset (batch 32)
+    steps: int = 850  # training steps of the tiny preset (batch 32): about 12.5 min on 2 cores
     eval_episodes: int = 24  # benchmark episodes per task for the trained checkpoint
     baseline_episodes: int = 8  # per task for the blind, expert and random rows
     execute: int = 2  # actions executed from each predicted chunk of 5

@@ -384,9 +384,11 @@ def global_batch(
     mix: Mix,
     cot_prob: float = 0.0,
     augment_px: int = 0,
+    positions: range | None = None,
 ) -> list[Sample]:
-    """The whole training batch of global step `step` (advances `order`). Every rank computes the same
-    list, then keeps its contiguous slice `shard(batch, rank, world)`.
+    """The training batch of global step `step` (advances `order` by the whole batch), or only the samples
+    at `positions` of it: every rank draws the same kinds and items and builds just its own contiguous
+    share (`shard_range`), so no rank decodes another's images.
 
     Kinds from `draw_kinds(seed, step)`, items from `order.take` in batch order; sample i's randomness (a
     coin with probability `cot_prob` for carrying the chain of thought, for "mani"/"navi", then the
@@ -397,20 +399,29 @@ def global_batch(
     if {k: order.sizes.get(k, 0) for k in KINDS} != sizes:
         raise ConfigError(f"the order state's sizes {order.sizes} are not the data's train sizes {sizes}")
     kinds = draw_kinds(seed, step, batch_size, mix, sizes)
+    wanted = range(batch_size) if positions is None else positions
     samples = []
     for i, kind in enumerate(kinds):
         item = order.take(kind)
+        if i not in wanted:
+            continue
         rng = _rng(seed, _STREAM_SAMPLE, step, i)
         with_text = kind != "vqa" and bool(rng.random() < cot_prob)
         samples.append(data.sample("train", kind, item, rng, with_text=with_text, augment_px=augment_px))
     return samples
 
 
-def shard(samples: list, rank: int, world: int) -> list:
-    """Rank `rank`'s contiguous equal slice of a global batch of `world` ranks."""
+def shard_range(batch_size: int, rank: int, world: int) -> range:
+    """Positions of rank `rank`'s contiguous equal share of a global batch of `world` ranks."""
     if world < 1 or not 0 <= rank < world:
         raise ConfigError(f"need world >= 1 and 0 <= rank < world; got rank {rank}, world {world}")
-    if len(samples) % world:
-        raise ConfigError(f"batch size {len(samples)} is not divisible by world size {world}")
-    per = len(samples) // world
-    return samples[rank * per : (rank + 1) * per]
+    if batch_size % world:
+        raise ConfigError(f"batch size {batch_size} is not divisible by world size {world}")
+    per = batch_size // world
+    return range(rank * per, (rank + 1) * per)
+
+
+def shard(samples: list, rank: int, world: int) -> list:
+    """Rank `rank`'s contiguous equal slice of a list (a global batch, or a rank's share of it)."""
+    part = shard_range(len(samples), rank, world)
+    return samples[part.start : part.stop]

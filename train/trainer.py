@@ -27,7 +27,7 @@ import torch
 from onevla.errors import ConfigError
 from onevla.train import checkpoint as ckpt
 from onevla.train.config import TrainConfig, stage_at, stages
-from onevla.train.data import OrderState, TrainData, draw_kinds, global_batch, shard
+from onevla.train.data import OrderState, TrainData, draw_kinds, global_batch, shard, shard_range
 from onevla.train.optim import EMA, GROUPS, make_optimizer, warmup_cosine
 from onevla.train.validation import validate
 
@@ -127,7 +127,6 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
     if config.batch_size % (dist.world * config.grad_accum):
         raise ConfigError(f"batch_size {config.batch_size} must split evenly over {dist.world} processes x "
                           f"grad_accum {config.grad_accum}")  # fmt: skip
-    micro_total = dist.world * config.grad_accum
 
     # --- data, model, optimiser ---------------------------------------------------------------------
     mconfig = model_config(config)
@@ -200,12 +199,13 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
         loss_cfg = dataclasses.replace(
             mconfig.loss, lambda_text=stage.lambda_text, lambda_vlm=stage.lambda_vlm
         )
+        mine = shard_range(config.batch_size, dist.rank, dist.world)  # this process's share of the batch
         samples = global_batch(data, order, config.seed, step, config.batch_size, stage.mix, stage.cot_prob,
-                               config.augment_px)  # fmt: skip
+                               config.augment_px, positions=mine)  # fmt: skip
         sums = torch.zeros(2 * len(TERMS), dtype=torch.float64)
         for a in range(config.grad_accum):
             index = dist.rank * config.grad_accum + a  # this micro-batch's place in the global batch
-            micro = shard(samples, index, micro_total)
+            micro = shard(samples, a, config.grad_accum)
             batch = {k: v.to(device) for k, v in model.processor(micro).items()}
             generator = torch.Generator(device=device).manual_seed(_step_seed(config.seed, step, index))
             sync = net.no_sync() if dist.world > 1 and a < config.grad_accum - 1 else nullcontext()

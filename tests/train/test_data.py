@@ -333,3 +333,23 @@ def test_bad_split_or_kind_names_list_the_valid_ones(data):
         data.sample("train", "nav", 0, np.random.default_rng(0))
     with pytest.raises(IndexError):
         data.sample("train", "mani", data.size("train", "mani"), np.random.default_rng(0))
+
+
+def test_a_ranks_share_of_the_batch_is_built_alone_and_equals_its_slice(tmp_path):
+    """Each rank builds only its positions of the global batch; the order state advances the same."""
+    from onevla.train.data import shard_range
+
+    roots = [tmp_path / "mani"]
+    write_dataset(roots[0], [5, 6, 4, 7], "mani", seed=0)
+    data = TrainData(roots, tiny_config(), val_episodes=0.25, seed=0)
+    mix = Mix(mani=0.7, vqa=0.3)
+    full_order, part_order = OrderState(0, data.sizes("train")), OrderState(0, data.sizes("train"))
+    full = global_batch(data, full_order, 0, 3, 8, mix, cot_prob=0.5, augment_px=2)
+    part = global_batch(
+        data, part_order, 0, 3, 8, mix, cot_prob=0.5, augment_px=2, positions=shard_range(8, 1, 2)
+    )
+    assert part_order.state_dict() == full_order.state_dict()
+    for a, b in zip(part, full[4:], strict=True):
+        assert a.task == b.task and a.text == b.text and a.answer == b.answer
+        for camera in a.images:
+            np.testing.assert_array_equal(a.images[camera], b.images[camera])
