@@ -62,6 +62,7 @@ class BenchConfig:
     model_presets: tuple[str, ...] = ("small", "tiny")  # chunk_vs_backbone per preset (empty: skip)
     model_reps: int = 10  # timed backbone / chunk pairs per preset
     train_steps: int = 15  # steps of the 1- and 2-process tiny training runs (0: skip training metrics)
+    eval_episodes: int = 3  # checkpoint-policy episodes per eval measurement (0: skip eval metrics)
     nav_steps: int = 60  # navigation env steps per measured block, driven by its expert (0: skip navigation)
 
     def __post_init__(self):
@@ -83,6 +84,8 @@ class BenchConfig:
                 raise ConfigError(f"BenchConfig.model_presets: {preset!r} is not one of {', '.join(scratch)}")
         if self.train_steps < 0 or 0 < self.train_steps <= 3:
             raise ConfigError(f"BenchConfig.train_steps must be 0 (skip) or above 3; got {self.train_steps}")
+        if self.eval_episodes < 0:
+            raise ConfigError(f"BenchConfig.eval_episodes must be >= 0; got {self.eval_episodes}")
         if self.model_reps < 1:
             raise ConfigError(f"BenchConfig.model_reps must be at least 1; got {self.model_reps}")
         if self.json is not None and not self.json.strip():
@@ -301,6 +304,12 @@ def run_bench(config: BenchConfig) -> dict:
 
         model_part, model = model_metrics(config.model_presets, config.model_reps)
         metrics.update(model_part)
+    evaluation = {}
+    if config.eval_episodes:
+        from onevla.tools.bench_eval import eval_metrics
+
+        eval_part, evaluation = eval_metrics(config.eval_episodes)
+        metrics.update(eval_part)
     training = {}
     if config.train_steps:
         from onevla.tools.bench_train import train_metrics
@@ -318,6 +327,7 @@ def run_bench(config: BenchConfig) -> dict:
         "datagen": datagen,
         "model": model,
         "train": training,
+        "eval": evaluation,
         "config": asdict(config),
         "versions": _versions(),
     }

@@ -25,25 +25,36 @@ def _observation(image_size: int, cameras: tuple[str, ...]):
                   task="mani")  # fmt: skip
 
 
+def untrained_model(config):
+    """A OneVLA of `config` with seeded random weights and a plausible normaliser (deltas of +-2 cm or
+    rad per step, unit state): what timing needs, since speed does not depend on the values."""
+    import torch
+
+    from onevla.model.modeling import OneVLA
+    from onevla.model.normalizer import Normalizer
+    from onevla.model.processor import OneVLAProcessor
+
+    head = config.head
+    bound = 0.02 * np.ones(head.action_dim)
+    normalizer = Normalizer(-bound, bound, config.layout.delta_dims, np.zeros(head.state_dim),
+                            np.ones(head.state_dim))  # fmt: skip
+    torch.manual_seed(0)
+    return OneVLA(config, OneVLAProcessor(config, normalizer)).eval()
+
+
 def chunk_vs_backbone(preset: str, reps: int) -> tuple[dict, dict]:
     """(metric, raw timings) of one preset."""
     import torch
 
     from onevla.model import batch as B
     from onevla.model.config import make_config
-    from onevla.model.modeling import OneVLA
-    from onevla.model.normalizer import Normalizer
-    from onevla.model.processor import OneVLAProcessor
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         config = make_config(preset, cameras=("third_person", "wrist"))
         head = config.head
-        normalizer = Normalizer(-np.ones(head.action_dim), np.ones(head.action_dim), config.layout.delta_dims,
-                                np.zeros(head.state_dim), np.ones(head.state_dim))  # fmt: skip
-        torch.manual_seed(0)
-        model = OneVLA(config, OneVLAProcessor(config, normalizer)).eval()
+        model = untrained_model(config)
         batch = model.processor([_observation(config.vision.image_size, config.cameras)])
         mask = batch[B.ATTENTION_MASK].bool()
 

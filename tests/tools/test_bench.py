@@ -14,11 +14,11 @@ EXPECTED_NAV_GOALS = {"nav_step_overhead": 1.05, "nav_render_ms": 10.0}
 
 def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, capsys):
     path = tmp_path / "out" / "bench.json"  # the parent folder does not exist yet
-    skip_heavy = dict(datagen_episodes=0, model_presets=(), train_steps=0)
+    skip_heavy = dict(datagen_episodes=0, model_presets=(), train_steps=0, eval_episodes=0)
     bench_main(BenchConfig(steps=5, blocks=2, json=str(path), nav_steps=3, **skip_heavy))
 
     result = json.loads(path.read_text())
-    assert set(result) == {"metrics", "blocks", "datagen", "model", "train", "config", "versions"}
+    assert set(result) == {"metrics", "blocks", "datagen", "model", "train", "eval", "config", "versions"}
     assert set(EXPECTED_GOALS) == set(GOALS) and set(EXPECTED_NAV_GOALS) == set(NAV_GOALS)
     expected = {**EXPECTED_GOALS, **EXPECTED_NAV_GOALS}
     assert set(result["metrics"]) == set(expected)
@@ -51,6 +51,7 @@ def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, caps
         {"model_presets": ("huge",)},
         {"model_reps": 0},
         {"train_steps": 2},
+        {"eval_episodes": -1},
         {"nav_steps": -1},
     ],
     ids=lambda f: "-".join(f"{k}={v}" for k, v in f.items()),
@@ -62,7 +63,7 @@ def test_invalid_bench_config_raises_config_error(field):
 
 def test_datagen_metrics_compare_one_and_two_workers(tmp_path):
     path = tmp_path / "bench.json"
-    only_datagen = dict(datagen_episodes=1, nav_steps=0, model_presets=(), train_steps=0)
+    only_datagen = dict(datagen_episodes=1, nav_steps=0, model_presets=(), train_steps=0, eval_episodes=0)
     bench_main(BenchConfig(steps=2, blocks=1, json=str(path), **only_datagen))
     result = json.loads(path.read_text())
     scaling = result["metrics"]["datagen_scaling_2w"]
@@ -77,7 +78,7 @@ def test_datagen_metrics_compare_one_and_two_workers(tmp_path):
 def test_model_metric_compares_a_chunk_with_one_backbone_forward(tmp_path):
     path = tmp_path / "bench.json"
     bench_main(BenchConfig(steps=2, blocks=1, json=str(path), datagen_episodes=0, model_presets=("tiny",),
-                           model_reps=2, train_steps=0, nav_steps=0))  # fmt: skip
+                           model_reps=2, train_steps=0, nav_steps=0, eval_episodes=0))  # fmt: skip
     result = json.loads(path.read_text())
     metric = result["metrics"]["chunk_vs_backbone_tiny"]
     assert metric["goal"] is None and metric["ok"] and metric["value"] > 1  # a chunk includes the backbone
@@ -89,8 +90,18 @@ def test_model_metric_compares_a_chunk_with_one_backbone_forward(tmp_path):
 def test_training_metrics_compare_one_and_two_processes(tmp_path):
     """Slow (two torchrun launches); the DDP equivalence itself is covered by tests/train/test_trainer.py."""
     path = tmp_path / "bench.json"
-    only_train = dict(datagen_episodes=0, model_presets=(), train_steps=5, nav_steps=0)
+    only_train = dict(datagen_episodes=0, model_presets=(), train_steps=5, nav_steps=0, eval_episodes=0)
     bench_main(BenchConfig(steps=2, blocks=1, json=str(path), **only_train))
     result = json.loads(path.read_text())
     assert result["metrics"]["train_samples_per_s"]["value"] > 0
     assert result["metrics"]["ddp_scaling_2p"]["goal"] == 1.6
+
+
+def test_eval_metrics_time_the_rollout_loop_against_its_parts(tmp_path):
+    path = tmp_path / "bench.json"
+    only_eval = dict(datagen_episodes=0, model_presets=(), train_steps=0, nav_steps=0, eval_episodes=2)
+    bench_main(BenchConfig(steps=2, blocks=1, json=str(path), **only_eval))
+    result = json.loads(path.read_text())
+    overhead = result["metrics"]["eval_step_overhead"]
+    assert overhead["goal"] == 1.1 and overhead["value"] >= 1.0  # the loop cannot cost less than its parts
+    assert len(result["eval"]["ratios"]) == 2 and result["metrics"]["eval_scaling_2w"]["value"] > 0
