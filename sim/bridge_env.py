@@ -16,7 +16,7 @@ import numpy as np
 from onevla.errors import ActionError, ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.controller import EEDeltaController, IKResult
-from onevla.sim.gl import render_error
+from onevla.sim.gl import shadowless_renderer
 from onevla.sim.layouts import (
     N_BENCHMARK,
     EpisodeLayout,
@@ -352,11 +352,7 @@ class BridgeEnv(gym.Env):
 
     def _render(self, camera: str) -> np.ndarray:
         if self._renderer is None:
-            try:
-                self._renderer = mujoco.Renderer(self.model, self.config.image_size, self.config.image_size)
-            except Exception as exc:  # mujoco raises a FatalError or RuntimeError of its own kind
-                raise render_error(exc) from exc
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer = shadowless_renderer(self.model, self.config.image_size)
         self._renderer.update_scene(self.data, camera=camera)
         return self._renderer.render()
 

@@ -70,6 +70,19 @@ def preload_triton() -> None:
         import triton  # noqa: F401
 
 
+def shadowless_renderer(model, size: int):
+    """A `mujoco.Renderer` of `size` x `size` px with shadows off (DESIGN.md 4: on software GL the shadow
+    maps are most of a frame's cost); a renderer that cannot start is a clear RenderError."""
+    import mujoco
+
+    try:
+        renderer = mujoco.Renderer(model, size, size)
+    except Exception as exc:  # mujoco raises a FatalError or RuntimeError of its own kind
+        raise render_error(exc) from exc
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    return renderer
+
+
 def render_error(exc: Exception) -> Exception:
     """A clear error for a renderer that failed to start."""
     from onevla.errors import RenderError

@@ -20,7 +20,7 @@ import numpy as np
 
 from onevla.errors import ActionError, ConfigError
 from onevla.sim import contracts as C
-from onevla.sim.gl import render_error
+from onevla.sim.gl import shadowless_renderer
 from onevla.sim.nav import metrics as M
 from onevla.sim.nav.base_robot import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
 from onevla.sim.nav.episodes import NavEpisode, sample_episode
@@ -345,11 +345,7 @@ class NavEnv(gym.Env):
 
     def _render(self, camera: str) -> np.ndarray:
         if self._renderer is None:
-            try:
-                self._renderer = mujoco.Renderer(self.model, self.config.image_size, self.config.image_size)
-            except Exception as exc:  # mujoco raises a FatalError or RuntimeError of its own kind
-                raise render_error(exc) from exc
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer = shadowless_renderer(self.model, self.config.image_size)
         self._renderer.update_scene(self.data, camera=camera, scene_option=EGO_SCENE_OPTION)
         return self._renderer.render()
 
