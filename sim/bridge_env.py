@@ -13,7 +13,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from onevla.errors import ActionError, ConfigError
+from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.controller import EEDeltaController, IKResult
 from onevla.sim.gl import shadowless_renderer
@@ -172,7 +172,7 @@ class BridgeEnv(gym.Env):
         return self._observation(), self._info(IKResult(True, None, 0.0, 0.0))
 
     def step(self, action):
-        action = self._validate(action)
+        action = C.validate_action(action)
         m, d = self.model, self.data
         q_from = self.controller.q_cmd
         ik = self.controller.apply(
@@ -285,20 +285,6 @@ class BridgeEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)
 
     # --- per step ---------------------------------------------------------------------------------------
-    def _validate(self, action) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (C.ACTION_DIM,):
-            raise ActionError(
-                f"action must have shape ({C.ACTION_DIM},) (the unified action "
-                f"{', '.join(C.ACTION_NAMES)}); got shape {a.shape}"
-            )
-        if not np.all(np.isfinite(a)):
-            bad = [C.ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
-            raise ActionError(
-                f"action has non-finite values in {bad}; rejected before reaching the simulator"
-            )
-        return np.clip(a, C.ACTION_LOW, C.ACTION_HIGH)
-
     def _write_ctrl(self) -> None:
         self.data.ctrl[self._arm_act] = self.controller.q_cmd
         self.data.ctrl[self._grip_act] = self.arm.finger_target(self.controller.gripper_cmd)

@@ -116,6 +116,24 @@ ONEVLA_FORCE_STOP_STEPS = 200
 ONEVLA_NO_PROGRESS_STEPS = 25
 
 
+def validate_action(action) -> np.ndarray:
+    """The unified action as every env takes it: shape (ACTION_DIM,) and finite, else a clear ActionError
+    (rejected before it reaches `data.ctrl`: MuJoCo would silently zero all controls on NaN); clipped to
+    the action bounds.  -> (ACTION_DIM,) float64"""
+    from onevla.errors import ActionError
+
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != (ACTION_DIM,):
+        raise ActionError(
+            f"action must have shape ({ACTION_DIM},) (the unified action {', '.join(ACTION_NAMES)}); "
+            f"got shape {a.shape}"
+        )
+    if not np.all(np.isfinite(a)):
+        bad = [ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
+        raise ActionError(f"action has non-finite values in {bad}; rejected before reaching the simulator")
+    return np.clip(a, ACTION_LOW, ACTION_HIGH)
+
+
 def rot6d_from_matrix(R: np.ndarray) -> np.ndarray:
     """6D rotation (Zhou et al. 2019): the first two columns of R, concatenated.  (3, 3) -> (6,)"""
     return np.concatenate([R[:, 0], R[:, 1]])

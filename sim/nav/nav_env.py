@@ -18,7 +18,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from onevla.errors import ActionError, ConfigError
+from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.gl import shadowless_renderer
 from onevla.sim.nav import metrics as M
@@ -192,7 +192,7 @@ class NavEnv(gym.Env):
         return self._observation(), self._info()
 
     def step(self, action):
-        action = self._validate(action)
+        action = C.validate_action(action)
         command = int(np.argmax(action[C.NAV_SLICE]))
         track = self._track
         track.command = C.NAV_COMMANDS[command]
@@ -308,20 +308,6 @@ class NavEnv(gym.Env):
         warnings_after = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
         if warnings_after != warnings_before or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             self._track.diverged = True
-
-    def _validate(self, action) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (C.ACTION_DIM,):
-            raise ActionError(
-                f"action must have shape ({C.ACTION_DIM},) (the unified action "
-                f"{', '.join(C.ACTION_NAMES)}); got shape {a.shape}"
-            )
-        if not np.all(np.isfinite(a)):
-            bad = [C.ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
-            raise ActionError(
-                f"action has non-finite values in {bad}; rejected before reaching the simulator"
-            )
-        return np.clip(a, C.ACTION_LOW, C.ACTION_HIGH)
 
     # --- observation, metrics ---------------------------------------------------------------------------
     def physics_state(self) -> np.ndarray:
