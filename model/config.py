@@ -22,6 +22,7 @@ from onevla.model.action_head import ActionHeadConfig
 from onevla.model.tokenizer import BUILTIN
 
 TOWERS = ("cnn", "qwen_vit")
+CNN_POSITIONS = ("fourier", "none")  # how CNN tokens carry where in the image they are
 SOURCES = ("scratch", "pretrained")
 TASKS = ("navi", "mani")  # the task-type strings of observations (DESIGN.md 3.2)
 
@@ -82,9 +83,13 @@ class VisionConfig:
     image_size: int = 112  # [px] side of the current frames (rendered at this size; multiple of the cell)
     history_image_size: int = 48  # [px] side of navigation history frames (56 gives 4 ViT tokens)
     cnn_channels: tuple[int, ...] = (32, 64, 128, 256)  # CNN stages; four stride-2 stages: 16 px per token
+    # fourier: each CNN token gets a learned projection of Fourier features of its cell's normalised (x, y),
+    # so the head's cross-attention can read where an object is; none: position only through M-RoPE
+    cnn_position: str = "fourier"
 
     def __post_init__(self):
         _choice("vision.tower", self.tower, TOWERS)
+        _choice("vision.cnn_position", self.cnn_position, CNN_POSITIONS)
         cell = self.cell
         for name in ("image_size", "history_image_size"):
             size = getattr(self, name)

@@ -49,7 +49,8 @@ class OneVLA(nn.Module):
         self.vlm = build_vlm(config, self.processor.tokenizer, qwen_cfg)
         hidden = self.vlm.config.text_config.hidden_size
         v = config.vision
-        self.cnn = CNNTower(v.cnn_channels, hidden, v.patch_size) if v.tower == "cnn" else None
+        cnn = v.tower == "cnn"
+        self.cnn = CNNTower(v.cnn_channels, hidden, v.patch_size, v.cnn_position) if cnn else None
         self.head = FlowMatchingActionHead(config.head, cond_dim=hidden)
         tok = self.processor.tokenizer
         self._text_start, self._text_end, self._action_start = tok.convert_tokens_to_ids(

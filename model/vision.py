@@ -17,6 +17,7 @@ from torch import nn
 from onevla.errors import ConfigError
 
 MERGE = 2  # Qwen2.5-VL merges 2x2 patches into one visual token
+POSITION_FREQUENCIES = 4  # octaves of the CNN position code: periods of 2 down to 0.25 on a side of (-1, 1)
 
 
 def unpatchify(pixel_values: torch.Tensor, grid_thw: torch.Tensor, patch: int, channels: int = 3):
@@ -44,9 +45,16 @@ def unpatchify(pixel_values: torch.Tensor, grid_thw: torch.Tensor, patch: int, c
 
 
 class CNNTower(nn.Module):
-    """Four stride-2 conv stages (GroupNorm, GELU), then a linear map to the language model's width."""
+    """Four stride-2 conv stages (GroupNorm, GELU), then a linear map to the language model's width.
 
-    def __init__(self, channels: tuple[int, ...], out_dim: int, patch: int):
+    With `position="fourier"` each token also gets a learned linear map of Fourier features of its cell's
+    centre in normalised image coordinates. Without it the tokens say what is in a cell but not where the
+    cell is: the head cross-attends to the language model's states as an unordered set, and M-RoPE only
+    steers attention inside the language model. Normalised coordinates keep the code independent of the
+    image size (a learned embedding per cell would tie the tower to one size).
+    """
+
+    def __init__(self, channels: tuple[int, ...], out_dim: int, patch: int, position: str = "fourier"):
         super().__init__()
         self.patch = patch
         layers, c_in = [], 3
@@ -56,8 +64,17 @@ class CNNTower(nn.Module):
             c_in = c
         self.convs = nn.Sequential(*layers)
         self.proj = nn.Linear(c_in, out_dim)
-        # A learned 2D position code per cell would tie the tower to one image size; M-RoPE positions from
-        # image_grid_thw already tell the language model where each token is.
+        self.position = nn.Linear(4 * POSITION_FREQUENCIES, out_dim) if position == "fourier" else None
+
+    def position_code(self, h: int, w: int) -> torch.Tensor:
+        """Fourier features (h * w, 4F) of the cell centres of an h x w grid, row-major: sin and cos of
+        pi 2^k x and pi 2^k y, k < F, with x and y in (-1, 1)."""
+        ys = (torch.arange(h, dtype=torch.float32) + 0.5) / h * 2 - 1
+        xs = (torch.arange(w, dtype=torch.float32) + 0.5) / w * 2 - 1
+        y, x = torch.meshgrid(ys, xs, indexing="ij")
+        freqs = torch.pi * 2.0 ** torch.arange(POSITION_FREQUENCIES, dtype=torch.float32)
+        angles = torch.cat([x.reshape(-1, 1) * freqs, y.reshape(-1, 1) * freqs], dim=1)  # (h*w, 2F)
+        return torch.cat([angles.sin(), angles.cos()], dim=1)
 
     def forward(self, pixel_values: torch.Tensor, grid_thw: torch.Tensor) -> list[torch.Tensor]:
         """-> one (tokens_i, out_dim) tensor per image, tokens_i = h_i * w_i / 4."""
@@ -70,6 +87,9 @@ class CNNTower(nn.Module):
         for indices in by_size.values():
             feats = self.convs(torch.stack([images[i] for i in indices]))  # (n, C, h/2, w/2)
             tokens = self.proj(feats.flatten(2).transpose(1, 2))  # (n, cells, out_dim), row-major cells
+            if self.position is not None:
+                code = self.position_code(*feats.shape[2:]).to(device=tokens.device, dtype=tokens.dtype)
+                tokens = tokens + self.position(code)
             for j, i in enumerate(indices):
                 out[i] = tokens[j]
         for i, (_, gh, gw) in enumerate(grid_thw.tolist()):

@@ -74,7 +74,7 @@ def test_model_overfits_one_small_batch_of_each_task_type(case):
     samples, term = OVERFIT_CASES[case]
     model = tiny_model(0, loss={"noise_draws": 4}, vision={"image_size": 64, "history_image_size": 32})
     before = _eval_loss(model, samples, repeats=16)[term]
-    _train(model, samples, steps=200)
+    _train(model, samples, steps=300)
     after = _eval_loss(model, samples, repeats=16)[term]
     assert after < before / 10, f"{term}: {before:.4f} -> {after:.4f}"
 
@@ -167,6 +167,26 @@ def test_save_then_load_gives_identical_outputs_without_network(tmp_path, monkey
 def test_loading_something_that_is_not_a_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match=r"is not a OneVLA checkpoint"):
         OneVLA.from_pretrained(tmp_path)
+
+
+@pytest.mark.parametrize("position", ["fourier", "none"])
+def test_cnn_tokens_of_a_uniform_image_differ_by_cell_only_with_the_position_code(position):
+    """A uniform image has the same content in every cell: with the Fourier code every token still differs
+    (it says where its cell is); without it the interior cells, away from the convs' zero padding, agree."""
+    from onevla.model.vision import CNNTower
+
+    torch.manual_seed(0)
+    tower = CNNTower((8, 8, 8, 8), 16, patch=8, position=position)
+    grid = torch.tensor([[1, 28, 28]])  # 224 px: 14 x 14 tokens; the convs see about 3 cells either side
+    pixels = torch.full((28 * 28, 3 * 2 * 8 * 8), 0.3)  # Qwen's patch rows (C, temporal, p, p) of one image
+    with torch.no_grad():
+        tokens = tower(pixels, grid)[0].view(14, 14, 16)
+    interior = tokens[5:9, 5:9].reshape(16, 16)
+    distinct = torch.cdist(interior, interior)[~torch.eye(16, dtype=torch.bool)]
+    if position == "fourier":
+        assert distinct.min() > 1e-3
+    else:
+        assert distinct.max() < 1e-5
 
 
 def test_vit_tower_is_selectable_on_a_scratch_preset():

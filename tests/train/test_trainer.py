@@ -128,7 +128,9 @@ def test_learning_rate_groups_hold_the_configured_rates(tower):
     )
     names = {g: {n for n, _ in named} for g, named in module_groups(model).items()}
     merger, vision = (
-        ("cnn.proj.", "cnn.convs.") if tower == "cnn" else ("vlm.model.visual.merger.", "vlm.model.visual.")
+        ("cnn.proj.", ("cnn.convs.", "cnn.position."))
+        if tower == "cnn"
+        else ("vlm.model.visual.merger.", "vlm.model.visual.")
     )
     assert all(n.startswith("head.") for n in names["head"]) and names["head"]
     assert all(n.startswith(merger) for n in names["merger"]) and names["merger"]
