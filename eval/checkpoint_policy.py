@@ -260,16 +260,14 @@ class CheckpointPolicy:
         if obs[C.OBS_TASK] == C.TASK_NAVI:
             self.history_steps = history_indices(self._step, self.model.config.max_history_frames)
             history = [self._frames[i] for i in self.history_steps]
-        if self.config.blind:
-            images = {c: np.zeros_like(im) for c, im in images.items()}
-            history = [np.zeros_like(f) for f in history]
-        return Sample(
+        sample = Sample(
             images=images,
             instruction=str(obs[C.OBS_INSTRUCTION]),
             state=np.asarray(obs[C.OBS_STATE], np.float32),
             task=obs[C.OBS_TASK],
             history=history,
         )
+        return sample.blanked() if self.config.blind else sample
 
     # --- records ------------------------------------------------------------------------------------------
     def info(self) -> dict:

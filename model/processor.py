@@ -20,6 +20,7 @@ by `history_indices`) to `vision.history_image_size`. Qwen's image processor the
 are multiples of its 28 px, or for the CNN tower 16 px, cell).
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,6 +63,15 @@ class Sample:
     answer: str | None = None  # VQA: the answer to supervise
     actions: np.ndarray | None = None  # float32 (T, A) unnormalised chunk target
     chunk_mask: np.ndarray | None = None  # float32 (T,): 0 for steps padded past the episode's end
+
+    def blanked(self) -> "Sample":
+        """The same sample with every image (and history frame) zeroed: what a blind policy sees, and how
+        validation measures how much the model's actions depend on its images."""
+        return dataclasses.replace(
+            self,
+            images={c: np.zeros_like(im) for c, im in self.images.items()},
+            history=[np.zeros_like(f) for f in self.history],
+        )
 
 
 def history_indices(t: int, k: int) -> list[int]:

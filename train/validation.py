@@ -7,6 +7,8 @@ chunk over the steps inside the episode:
   come; the model's normaliser is undone), and the share of steps whose gripper command has the label's sign;
 - navigation: command accuracy (argmax over the four command dims) and STOP recall (of the label's STOP
   steps, the share predicted STOP).
+`action_blind` is the action loss of the same samples and flow noise with every image zeroed: its gap to
+`action` is how much the actions depend on the images (near zero: the model ignores them, as a blind policy).
 """
 
 import numpy as np
@@ -34,6 +36,7 @@ def validate(model, data, batch_size: int, batches: int, device) -> dict[str, fl
         samples = val_samples(data, kind, batch_size * batches)
         sums: dict[str, list[float]] = {}
         generator = torch.Generator(device=device).manual_seed(VAL_SEED)
+        blind_generator = torch.Generator(device=device).manual_seed(VAL_SEED)  # the same noise, no images
         for start in range(0, len(samples), batch_size):
             chunk = samples[start : start + batch_size]
             batch = {k: v.to(device) for k, v in model.processor(chunk).items()}
@@ -42,6 +45,10 @@ def validate(model, data, batch_size: int, batches: int, device) -> dict[str, fl
                 sums.setdefault(key, []).append(value)
             if kind == "vqa":
                 continue
+            blind = model.processor([s.blanked() for s in chunk])
+            _, blind_metrics = model.compute_loss({k: v.to(device) for k, v in blind.items()},
+                                                  generator=blind_generator)  # fmt: skip
+            sums.setdefault("action_blind", []).append(blind_metrics["loss/action"])
             plain = [s.__class__(**{**s.__dict__, "text": None}) for s in chunk]
             pred = model.sample_actions(plain, seed=VAL_SEED + start)  # (B, T, A) env units
             label = np.stack([s.actions for s in chunk])

@@ -200,3 +200,36 @@ def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datas
     assert sorted(d["rank"] for d in digests) == [0, 1]
     assert digests[0]["param_digest"] == digests[1]["param_digest"]  # identical on both ranks
     _assert_same_params(_params(tmp_path / "one", 2), _params(tmp_path / "two", 2), atol=1e-6)
+
+
+def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeypatch):
+    """`val/<kind>/action_blind` is the same samples and noise with images zeroed: equal to `action` when the
+    images already are zero, different when they are not."""
+    from onevla.model.modeling import OneVLA
+    from onevla.model.normalizer import Normalizer
+    from onevla.model.processor import OneVLAProcessor
+    from onevla.train import validation
+    from onevla.train.data import TrainData
+    from onevla.train.trainer import model_config
+
+    config = _config(datasets, "unused").resolved()
+    mconfig = model_config(config)
+    data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed)
+    layout = mconfig.layout
+    normalizer = Normalizer.from_stats(data.normalizer_stats(), layout.delta_dims, layout.nav_dims,
+                                       layout.mani_dims)  # fmt: skip
+    torch.manual_seed(0)
+    model = OneVLA(mconfig, OneVLAProcessor(mconfig, normalizer))
+    with torch.no_grad():  # AdaLN-zero: at init the head ignores its context; wake its zeroed gates
+        for p in model.head.parameters():
+            if not p.any():
+                p.normal_(0, 0.05)
+    seeing = validation.validate(model, data, 4, 1, torch.device("cpu"))
+    for kind in ("mani", "navi"):
+        assert seeing[f"val/{kind}/action_blind"] != pytest.approx(seeing[f"val/{kind}/action"], abs=1e-6)
+
+    sample = validation.val_samples
+    monkeypatch.setattr(validation, "val_samples", lambda *a: [s.blanked() for s in sample(*a)])
+    blank = validation.validate(model, data, 4, 1, torch.device("cpu"))
+    for kind in ("mani", "navi"):
+        assert blank[f"val/{kind}/action_blind"] == pytest.approx(blank[f"val/{kind}/action"], abs=1e-6)
