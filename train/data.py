@@ -32,6 +32,7 @@ import numpy as np
 
 from onevla.errors import ConfigError, DataError
 from onevla.model.config import OneVLAConfig
+from onevla.model.normalizer import Normalizer
 from onevla.model.processor import Sample, history_indices
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
@@ -227,6 +228,12 @@ class TrainData:
                              for key in (S.ACTION, S.STATE))  # fmt: skip
             out.append((task_type, action, state))
         return out
+
+    def normalizer(self) -> Normalizer:
+        """The model's normaliser from the datasets' stats, for the model config's action layout."""
+        layout = self.config.layout
+        return Normalizer.from_stats(self.normalizer_stats(), layout.delta_dims, layout.nav_dims,
+                                     layout.mani_dims)  # fmt: skip
 
     def describe(self) -> dict:
         """A JSON-able record of the data (saved in the run directory)."""

@@ -111,7 +111,6 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
     """Train as configured. `until_step` stops after that many steps as if the process were killed there
     (tests use it to check resume). Returns a summary (last step, last logged metrics, run dir)."""
     from onevla.model.modeling import OneVLA
-    from onevla.model.normalizer import Normalizer
     from onevla.model.processor import OneVLAProcessor
 
     config = config.resolved()
@@ -145,11 +144,8 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
         _check_resume(run, config, state, dist.world)
         model = OneVLA.from_pretrained(last, device=device)
     else:
-        layout = mconfig.layout
-        normalizer = Normalizer.from_stats(data.normalizer_stats(), layout.delta_dims, layout.nav_dims,
-                                           layout.mani_dims)  # fmt: skip
         torch.manual_seed(config.seed)
-        model = OneVLA(mconfig, OneVLAProcessor(mconfig, normalizer)).to(device)
+        model = OneVLA(mconfig, OneVLAProcessor(mconfig, data.normalizer())).to(device)
         state, trainer_state = None, None
     model.train()
     rates = {g: getattr(config, f"lr_{g}") for g in GROUPS}

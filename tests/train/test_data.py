@@ -10,7 +10,6 @@ from train_helpers import CAMERAS, tiny_config, write_dataset
 
 from onevla.errors import ConfigError, DataError
 from onevla.model import batch as B
-from onevla.model.normalizer import Normalizer
 from onevla.model.processor import OneVLAProcessor, history_indices
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
@@ -274,11 +273,7 @@ def test_draw_kinds_follows_the_mix_and_refuses_absent_kinds(data):
 
 
 def test_a_global_batch_is_model_ready(data, config):
-    layout = config.layout
-    norm = Normalizer.from_stats(
-        data.normalizer_stats(), layout.delta_dims, layout.nav_dims, layout.mani_dims
-    )
-    processor = OneVLAProcessor(config, norm)
+    processor = OneVLAProcessor(config, data.normalizer())
     samples = global_batch(data, OrderState(0, data.sizes("train")), 0, 0, 6, Mix(mani=1, navi=1, vqa=1),
                            cot_prob=1.0, augment_px=4)  # fmt: skip
     batch = processor(samples)

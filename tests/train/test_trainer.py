@@ -206,7 +206,6 @@ def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeyp
     """`val/<kind>/action_blind` is the same samples and noise with images zeroed: equal to `action` when the
     images already are zero, different when they are not."""
     from onevla.model.modeling import OneVLA
-    from onevla.model.normalizer import Normalizer
     from onevla.model.processor import OneVLAProcessor
     from onevla.train import validation
     from onevla.train.data import TrainData
@@ -215,11 +214,8 @@ def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeyp
     config = _config(datasets, "unused").resolved()
     mconfig = model_config(config)
     data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed)
-    layout = mconfig.layout
-    normalizer = Normalizer.from_stats(data.normalizer_stats(), layout.delta_dims, layout.nav_dims,
-                                       layout.mani_dims)  # fmt: skip
     torch.manual_seed(0)
-    model = OneVLA(mconfig, OneVLAProcessor(mconfig, normalizer))
+    model = OneVLA(mconfig, OneVLAProcessor(mconfig, data.normalizer()))
     with torch.no_grad():  # AdaLN-zero: at init the head ignores its context; wake its zeroed gates
         for p in model.head.parameters():
             if not p.any():
