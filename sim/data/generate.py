@@ -233,8 +233,9 @@ def generate(config: GenerateConfig) -> dict:
     return report
 
 
-# Fields that do not change how an episode is recorded: a rerun may change them (more episodes, tasks, ...).
-_RUN_FIELDS = ("tasks", "episodes", "workers", "seed", "progress")
+# Fields that do not change how an episode is recorded: a rerun may change them (more episodes, tasks, a
+# dataset moved or copied to another --out, ...).
+_RUN_FIELDS = ("out", "tasks", "episodes", "workers", "seed", "progress")
 
 
 def _check_same_recording(previous: dict | None, config: GenerateConfig, sidecar: Path) -> None:

@@ -2,6 +2,7 @@
 counted, not written; the result passes `check_dataset` and replays."""
 
 import json
+import shutil
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -107,3 +108,9 @@ def test_rerun_recording_differently_into_the_same_dataset_is_refused(one_worker
     with pytest.raises(ConfigError, match=r"noise_pos=0\.01"):
         generate(_config(root, noise_pos=0.02))
     assert generate(_config(root, episodes=2))["attempted"] == 0  # the same recording: nothing left to do
+
+
+def test_a_copied_dataset_is_the_same_recording_under_its_new_out(one_worker, tmp_path):
+    root, _ = one_worker
+    shutil.copytree(root, tmp_path / "copy")
+    assert generate(_config(tmp_path / "copy"))["attempted"] == 0
