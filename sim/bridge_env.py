@@ -16,6 +16,7 @@ import numpy as np
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.controller import EEDeltaController, IKResult
+from onevla.sim.divergence import diverged, warning_counts
 from onevla.sim.gl import shadowless_renderer
 from onevla.sim.layouts import (
     N_BENCHMARK,
@@ -35,12 +36,6 @@ SUBSTEPS = PHYSICS_HZ // CONTROL_HZ
 SETTLE_STEPS = 100  # physics steps after placing objects, before the first observation (0.2 s)
 MOVED_THRESHOLD = 0.03  # [m] SimplerEnv's xy displacement for "moved an object"
 SUCCESS_XY_MARGIN = 0.003  # [m] SimplerEnv's slack on the xy rule
-# MuJoCo warnings after which mj_step has reset the data (bad qpos, qvel or qacc).
-_DIVERGENCE_WARNINGS = (
-    mujoco.mjtWarning.mjWARN_BADQPOS,
-    mujoco.mjtWarning.mjWARN_BADQVEL,
-    mujoco.mjtWarning.mjWARN_BADQACC,
-)
 
 
 @dataclass(frozen=True)
@@ -183,7 +178,7 @@ class BridgeEnv(gym.Env):
         )
         self._track.ik_failures += not ik.ok
         self._write_ctrl()
-        warnings_before = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
+        warnings_before = warning_counts(d)
         # The joint targets move linearly from the previous command to the new one over the control period
         # (ManiSkill's interpolating PD controller): a jump would kick the wrist hard enough to shake a
         # grasped object out of the fingers.
@@ -194,13 +189,7 @@ class BridgeEnv(gym.Env):
         # mj_step computes the kinematics before it integrates: bring poses, contacts and sensors up to the
         # final state, so the observation, the metrics and the recorded mj_getState describe one instant.
         mujoco.mj_forward(m, d)
-        # mj_step resets the data itself when the positions, velocities or accelerations blow up (the reset
-        # clears the counters before counting the new warning); a changed counter tells us so that a
-        # divergence is never mistaken for a fresh start.
-        warnings_after = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
-        if warnings_after != warnings_before or not (
-            np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
-        ):
+        if diverged(d, warnings_before):  # mj_step may have reset the data: never mistaken for a fresh start
             self._track.diverged = True
         self._track.steps += 1
         info = self._info(ik)

@@ -20,6 +20,7 @@ import numpy as np
 
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
+from onevla.sim.divergence import diverged, warning_counts
 from onevla.sim.gl import shadowless_renderer
 from onevla.sim.nav import metrics as M
 from onevla.sim.nav.base_robot import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
@@ -34,11 +35,6 @@ REST_SPEED = 0.01  # [m/s] (and rad/s / 2) at rest
 PROGRESS_EPS = 0.1  # [m] a step makes progress if it beats the best distance to the goal by this much
 EGO_SCENE_OPTION = mujoco.MjvOption()  # MuJoCo's default groups 0-2, plus the ceilings
 EGO_SCENE_OPTION.geomgroup[CEILING_GROUP] = 1
-_DIVERGENCE_WARNINGS = (
-    mujoco.mjtWarning.mjWARN_BADQPOS,
-    mujoco.mjtWarning.mjWARN_BADQVEL,
-    mujoco.mjtWarning.mjWARN_BADQACC,
-)
 
 
 @dataclass(frozen=True)
@@ -277,7 +273,7 @@ class NavEnv(gym.Env):
         left, right = self._wheel_act
         a = self._qadr
         q = d.qpos
-        warnings_before = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
+        warnings_before = warning_counts(d)
         ctrl.start(command, *self.pose())
         dt = PHYSICS_DT * CONTROL_DECIMATION
         v, b = d.qvel, self._dadr
@@ -305,8 +301,7 @@ class NavEnv(gym.Env):
         d.ctrl[left] = d.ctrl[right] = 0.0
         mujoco.mj_forward(m, d)  # kinematics of the final state: observation, metrics and mj_getState agree
         self._track.collisions += ctrl.stalled
-        warnings_after = [d.warning[w].number for w in _DIVERGENCE_WARNINGS]
-        if warnings_after != warnings_before or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        if diverged(d, warnings_before):
             self._track.diverged = True
 
     # --- observation, metrics ---------------------------------------------------------------------------
