@@ -123,12 +123,17 @@ class LossConfig:
     other_dims_weight: float = 0.01  # weight of the other task's (padding) dims: near zero, keeps them ~0
     supervise_padded_chunk: bool = True  # supervise chunk steps padded past an episode's end (DESIGN 3.5)
     noise_draws: int = 1  # flow-noise draws per sample per step (the backbone runs once for all of them)
+    # Training only: per-sample probability that the head's state token gets the mean state (0 after
+    # normalisation), so the actions cannot be read off the proprioception and the instruction alone.
+    state_dropout: float = 0.0
 
     def __post_init__(self):
         for name in ("lambda_action", "lambda_text", "lambda_vlm", "stop_weight", "other_dims_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"loss.{name} must be >= 0; got {getattr(self, name)}")
         _positive("loss.noise_draws", self.noise_draws)
+        if not 0 <= self.state_dropout < 1:
+            raise ConfigError(f"loss.state_dropout must be a probability in [0, 1); got {self.state_dropout}")
 
 
 @dataclass(frozen=True)

@@ -136,6 +136,10 @@ class OneVLA(nn.Module):
             if not cfg.supervise_padded_chunk:
                 weights = weights * batch[B.CHUNK_MASK][idx][:, :, None]
             state = batch[B.STATE][idx] if self.config.head.use_state_token else None
+            if state is not None and self.training and cfg.state_dropout > 0:
+                draw_device = generator.device if generator is not None else state.device
+                keep = torch.rand(state.shape[0], 1, generator=generator, device=draw_device)
+                state = state * (keep >= cfg.state_dropout).to(state.device, state.dtype)
             actions = batch[B.ACTIONS][idx]
             per_sample = self.head.loss(actions, weights, ctx, state, cfg.noise_draws, generator)
             term = per_sample.mean()

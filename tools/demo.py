@@ -28,6 +28,7 @@ class DemoConfig:
     steps: int = 850  # training steps of the tiny preset (batch 32): about 12.5 min on 2 cores
     eval_episodes: int = 24  # benchmark episodes per task for the trained checkpoint
     baseline_episodes: int = 8  # per task for the blind, expert and random rows
+    state_dropout: float = 0.0  # training: per-sample probability the state token is blanked
     execute: int = 2  # actions executed from each predicted chunk of 5
     max_steps: int = 120  # evaluation episode cap (the OneVLA release's 120; fewer only for a quick look)
     workers: int = 2  # processes for recording and for evaluation
@@ -70,7 +71,8 @@ def demo(config: DemoConfig) -> dict:
     t0 = time.perf_counter()
     run = out / "train"
     train_config = TrainConfig(preset="tiny", data=(str(data),), out=str(run), tasks="mani",
-                               steps=config.steps, seed=config.seed)  # fmt: skip
+                               steps=config.steps, state_dropout=config.state_dropout,
+                               seed=config.seed)  # fmt: skip
     last = ckpt.last_checkpoint(run)
     if last is None or json.loads((last / ckpt.TRAIN_STATE).read_text())["step"] < config.steps:
         train(dataclasses.replace(train_config, resume=last is not None))

@@ -49,6 +49,7 @@ class TrainConfig:
     grad_clip: float = 1.0  # max global grad norm (0: off)
     ema_decay: float | None = None  # EMA of the weights, saved beside the raw ones (0: off)
     noise_draws: int | None = None  # flow-noise draws per sample per step
+    state_dropout: float = 0.0  # per-sample probability the head's state token is blanked in training
     nav_share: float = 0.6  # navigation's share of embodied samples when both tasks train (6:4)
     vqa_share: float = 0.1  # VQA's share of all samples in every stage (0: none)
     cot_prob: float = 0.5  # stage 3: probability an embodied sample carries its chain of thought

@@ -43,7 +43,7 @@ def model_config(config: TrainConfig):
     """The OneVLA config of a resolved training config (its preset plus the overridden fields)."""
     from onevla.model.config import make_config
 
-    overrides: dict = {"loss": {"noise_draws": config.noise_draws}}
+    overrides: dict = {"loss": {"noise_draws": config.noise_draws, "state_dropout": config.state_dropout}}
     if config.cameras:
         overrides["cameras"] = config.cameras
     if config.image_size:

@@ -137,6 +137,26 @@ def test_task_masks_weight_own_dims_stop_and_padding_dims():
     assert w[1, 4:].tolist() == [1] * 7 and torch.allclose(w[1, :4], torch.tensor(loss.other_dims_weight))
 
 
+def test_state_dropout_blanks_whole_samples_in_training_only(monkeypatch):
+    model = tiny_model(0, loss={"state_dropout": 0.5})
+    batch = model.processor([mani_sample(i) for i in range(16)])
+    seen, original = [], model.head.loss
+
+    def recording(actions, weights, ctx, state, *rest):
+        seen.append(state)
+        return original(actions, weights, ctx, state, *rest)
+
+    monkeypatch.setattr(model.head, "loss", recording)
+    model.train().compute_loss(batch, generator=torch.Generator().manual_seed(3))
+    model.eval().compute_loss(batch, generator=torch.Generator().manual_seed(3))
+    dropped = (seen[0] == 0).all(dim=1)
+    kept = (seen[0] == batch[B.STATE]).all(dim=1)
+    assert bool((dropped | kept).all()) and 0 < int(dropped.sum()) < 16  # whole rows, some of each
+    assert torch.equal(seen[1], batch[B.STATE])  # validation and inference see the state
+    with pytest.raises(ConfigError, match="state_dropout"):
+        tiny_config(loss={"state_dropout": 1.0})
+
+
 def test_image_tokens_that_do_not_match_the_image_features_are_a_clear_error():
     model = tiny_model(0)
     batch = model.processor([mani_sample(0)])

@@ -229,3 +229,11 @@ def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeyp
     blank = validation.validate(model, data, 4, 1, torch.device("cpu"))
     for kind in ("mani", "navi"):
         assert blank[f"val/{kind}/action_blind"] == pytest.approx(blank[f"val/{kind}/action"], abs=1e-6)
+
+
+def test_state_dropout_reaches_the_models_loss_and_is_checked_there(datasets):
+    from onevla.train.trainer import model_config
+
+    assert model_config(_config(datasets, "unused", state_dropout=0.25).resolved()).loss.state_dropout == 0.25
+    with pytest.raises(ConfigError, match="state_dropout"):
+        model_config(_config(datasets, "unused", state_dropout=-0.1).resolved())
