@@ -48,7 +48,8 @@ def _init(setup: Setup) -> None:
 
 
 def crashed_result(item: Item, suite_name: str, error: str) -> dict:
-    """The result of an episode that raised: failed, with the suite's result keys at their failure values."""
+    """The result of an episode that raised: failed, with the suite's result keys at their failure values:
+    flags false, the success-weighted SPL and SDTW 0, and no value (None, left out of means) for the rest."""
     from onevla.sim.suites import get_suite
 
     suite = get_suite(suite_name)
@@ -57,7 +58,7 @@ def crashed_result(item: Item, suite_name: str, error: str) -> dict:
         C.INFO_CONFIG_INDEX: None,
         C.INFO_INSTRUCTION: None,
         **{key: False for key in suite.result_flags},
-        **{key: 0.0 for key in suite.result_values},
+        **{key: 0.0 if key in (C.INFO_SPL, C.INFO_SDTW) else None for key in suite.result_values},
         "steps": 0,
         C.INFO_FAILURE_REASON: C.FAIL_CRASHED,
         "traceback": error,

@@ -73,6 +73,7 @@ class EpisodeLog:
         os.replace(tmp, self.path)
 
 
+MEAN_KEYS = {C.INFO_CLOSEST_APPROACH: "closest_approach"}  # result key -> summary key: [m] means
 # Navigation (VLN-CE): rates of the boolean results and means of the numeric ones, in the table's order.
 NAV_RATE_KEYS = {C.INFO_SUCCESS: "success_rate", C.INFO_ORACLE_SUCCESS: "oracle_success_rate"}
 NAV_MEAN_KEYS = {  # result key -> summary key
@@ -90,6 +91,10 @@ NAV_COLUMNS = (  # (column, summary key, unit)
 )
 
 
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
 def _is_nav(suite) -> bool:
     return suite is not None and suite.task_type == C.TASK_NAVI
 
@@ -99,13 +104,13 @@ def summarize_task(results: list[dict], suite=None) -> dict:
     Bridge's keys)."""
     n = len(results)
     out: dict = {"episodes": n}
-    rate_keys = NAV_RATE_KEYS if _is_nav(suite) else RATE_KEYS
+    rate_keys, mean_keys = (NAV_RATE_KEYS, NAV_MEAN_KEYS) if _is_nav(suite) else (RATE_KEYS, MEAN_KEYS)
     for key, name in rate_keys.items():
         k = sum(bool(r[key]) for r in results)
         out[name] = k / n if n else 0.0
-    if _is_nav(suite):
-        for key, name in NAV_MEAN_KEYS.items():
-            out[name] = sum(float(r[key]) for r in results) / n if n else 0.0
+    for key, name in mean_keys.items():
+        # A crashed episode has no value (None); a log written before a metric existed lacks the key.
+        out[name] = _mean([float(r[key]) for r in results if r.get(key) is not None])
     out["success_ci95"] = list(wilson_interval(sum(bool(r[C.INFO_SUCCESS]) for r in results), n))
     out["mean_steps"] = sum(r["steps"] for r in results) / n if n else 0.0
     reasons: dict[str, int] = {}
@@ -120,13 +125,15 @@ def summarize_task(results: list[dict], suite=None) -> dict:
 def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta: dict, suite=None) -> dict:
     """The summary JSON: per policy, per task, and the average over tasks."""
     by_policy = {}
-    names = [*NAV_RATE_KEYS.values(), *NAV_MEAN_KEYS.values()] if _is_nav(suite) else list(RATE_KEYS.values())
+    rates, means = (NAV_RATE_KEYS, NAV_MEAN_KEYS) if _is_nav(suite) else (RATE_KEYS, MEAN_KEYS)
     for policy in policies:
         tasks = {}
         for env_id in env_ids:
             rs = [r for r in results if r["policy"] == policy and r["env_id"] == env_id]
             tasks[env_id] = summarize_task(sorted(rs, key=lambda r: r["seed"]), suite)
-        average = {name: sum(t[name] for t in tasks.values()) / len(tasks) for name in names}
+        average = {name: _mean([t[name] for t in tasks.values()]) for name in rates.values()}
+        average.update({name: _mean([t[name] for t in tasks.values() if t[name] is not None])
+                        for name in means.values()})  # fmt: skip
         by_policy[policy] = {"tasks": tasks, "average": average}
     extra = {"task_type": suite.task_type} if suite is not None else {}
     return {"tasks": by_policy[policies[0]]["tasks"], "policies": by_policy, **meta, **extra}
@@ -140,7 +147,8 @@ def nav_markdown_table(summary: dict) -> str:
     for name, p in summary["policies"].items():
         for env_id, t in p["tasks"].items():
             cells = [
-                f"{t[key]:.2f}" if unit == "m" else f"{100 * t[key]:.1f}" for _, key, unit in NAV_COLUMNS
+                "-" if t[key] is None else f"{t[key]:.2f}" if unit == "m" else f"{100 * t[key]:.1f}"
+                for _, key, unit in NAV_COLUMNS
             ]
             rows.append(f"| {name} | {task_name(env_id)} | " + " | ".join(cells) + f" | {t['episodes']} |")
     note = (
@@ -164,6 +172,7 @@ def markdown_tables(summary: dict) -> str:
         ("Success rate", "success_rate"),
         ("Grasp rate", "grasp_rate"),
         ("Released success rate (stricter: on target and let go)", "released_success_rate"),
+        ("Closest approach of the gripper to the source object (cm, mean)", "closest_approach"),
     )
     for title, key in tables:
         rows = [
@@ -176,15 +185,24 @@ def markdown_tables(summary: dict) -> str:
             cells = []
             for env_id in env_ids:
                 t = p["tasks"][env_id]
-                cell = f"{100 * t[key]:.1f}"
+                cell = _percent(t.get(key))  # cm for the closest approach [m], as for a rate
                 if key == "success_rate":
                     lo, hi = t["success_ci95"]
-                    cell += f" [{100 * lo:.0f}-{100 * hi:.0f}]"
-                cells.append(f"{cell} (n={t['episodes']})" if key == "success_rate" else cell)
-            rows.append(f"| {name} | " + " | ".join(cells) + f" | {100 * p['average'][key]:.1f} |")
+                    cell += f" [{100 * lo:.0f}-{100 * hi:.0f}] (n={t['episodes']})"
+                cells.append(cell)
+            rows.append(f"| {name} | " + " | ".join(cells) + f" | {_percent(p['average'].get(key))} |")
         blocks.append("\n".join(rows))
-    note = "Success rates in %, judged at the last step (SimplerEnv's rule); brackets: 95 % Wilson interval."
+    note = (
+        "Success rates in %, judged at the last step (SimplerEnv's rule); brackets: 95 % Wilson interval. "
+        "Closest approach: the least distance between the tool centre and the source object's centre over "
+        "the episode (the expert's grasps come within 0.4-1.5 cm)."
+    )
     return "\n\n".join(blocks) + "\n\n" + note + "\n"
+
+
+def _percent(value: float | None) -> str:
+    """100 x value with one decimal ("-" for none): a rate in %, or metres in cm."""
+    return "-" if value is None else f"{100 * value:.1f}"
 
 
 def write_summary(out_dir: Path, summary: dict) -> str:

@@ -3,15 +3,7 @@
 import numpy as np
 
 from onevla.sim import contracts as C
-
-# Final-step info keys copied into every episode result (SimplerEnv's metrics plus ours).
-RESULT_METRICS = (
-    C.INFO_SUCCESS,
-    C.INFO_RELEASED_SUCCESS,
-    C.INFO_GRASPED_EVER,
-    C.INFO_MOVED_CORRECT,
-    C.INFO_MOVED_WRONG,
-)
+from onevla.sim.suites import get_suite
 
 
 def run_episode(env, policy, seed: int, options: dict | None = None, states: list | None = None,
@@ -21,11 +13,11 @@ def run_episode(env, policy, seed: int, options: dict | None = None, states: lis
     Success is judged at the last step (SimplerEnv's protocol). A policy action with NaN or Inf ends the
     episode as failed with reason "nan_action" without stepping the simulator. When `states` is a list, the
     full physics state (`mj_getState`) of every frame, the first included, is appended to it (for media).
-    `suite` (a sim.suites.Suite, default Bridge's keys) names the final-step info keys copied into the result:
-    its flags as booleans, its values (navigation metrics) as numbers.
+    `suite` (a sim.suites.Suite, default Bridge) names the final-step info keys copied into the result: its
+    flags as booleans, its values (navigation metrics, the closest approach) as numbers.
     """
-    flags = suite.result_flags if suite is not None else RESULT_METRICS
-    values = suite.result_values if suite is not None else ()
+    suite = suite if suite is not None else get_suite("bridge")
+    flags, values = suite.result_flags, suite.result_values
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(env.unwrapped, seed)
     record = (lambda: states.append(env.unwrapped.physics_state())) if states is not None else (lambda: None)

@@ -78,6 +78,7 @@ class _EpisodeTrack:
     target_half: np.ndarray = field(default_factory=lambda: np.zeros(3))
     grasped_ever: bool = False
     consecutive_grasp: int = 0
+    closest_approach: float = float("inf")  # [m] TCP to the source object's centre
     ik_failures: int = 0
     steps: int = 0
     diverged: bool = False
@@ -374,6 +375,8 @@ class BridgeEnv(gym.Env):
             track.consecutive_grasp += 1
         else:
             track.consecutive_grasp = 0
+        reach = float(np.linalg.norm(self.tcp_pos() - self._body_pos_base(self.task.source)))
+        track.closest_approach = min(track.closest_approach, reach)
         diverged = track.diverged
         success = metrics["src_on_target"] and not diverged
         return {
@@ -382,6 +385,7 @@ class BridgeEnv(gym.Env):
             C.INFO_RELEASED_SUCCESS: success and not metrics["touching_robot"],
             **metrics,
             C.INFO_GRASPED_EVER: track.grasped_ever,
+            C.INFO_CLOSEST_APPROACH: track.closest_approach,
             "consecutive_grasp": track.consecutive_grasp,
             "ik_ok": ik.ok,
             "ik_flag": ik.reason,

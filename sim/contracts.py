@@ -74,6 +74,7 @@ MAX_INSTRUCTION_LEN = 1024  # characters; RxR-style navigation instructions run 
 INFO_SUCCESS = "success"  # SimplerEnv's rule at this step
 INFO_RELEASED_SUCCESS = "released_success"  # ours, stricter: on target and no longer touched by the robot
 INFO_GRASPED_EVER = "grasped_ever"
+INFO_CLOSEST_APPROACH = "closest_approach"  # [m] closest the TCP came to the source object's centre so far
 INFO_MOVED_CORRECT = "moved_correct_obj"
 INFO_MOVED_WRONG = "moved_wrong_obj"
 INFO_IK_FAILURES = "ik_failures"  # control steps whose IK was flagged so far

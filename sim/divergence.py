@@ -8,10 +8,8 @@ divergence from a fresh start; non-finite positions or velocities are checked as
 import mujoco
 import numpy as np
 
-_WARNINGS = np.array(
-    [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                      mujoco.mjtWarning.mjWARN_BADQACC)]  # fmt: skip
-)
+_BAD = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+_WARNINGS = np.array([int(w) for w in _BAD])
 
 
 def warning_counts(data: mujoco.MjData) -> np.ndarray:

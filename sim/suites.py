@@ -32,7 +32,7 @@ class Suite:
     # Final-step info keys of an episode result: booleans (rates) and numbers (means) (eval/rollout.py).
     result_flags: tuple[str, ...] = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER,
                                      C.INFO_MOVED_CORRECT, C.INFO_MOVED_WRONG)  # fmt: skip
-    result_values: tuple[str, ...] = ()
+    result_values: tuple[str, ...] = (C.INFO_CLOSEST_APPROACH,)
 
     def env_kwargs(self, config) -> dict:
         """The env keyword arguments of an eval or generate `config` (its fields named in env_fields),

@@ -56,9 +56,12 @@ def test_report_writes_episodes_summary_and_table(report):
 
 
 def test_expert_row_beats_random_row(report):
-    _, summary = report
+    out, summary = report
     assert summary["policies"]["expert"]["tasks"][TASK]["success_rate"] == 1.0
     assert summary["policies"]["random"]["tasks"][TASK]["success_rate"] == 0.0
+    expert, random = (summary["policies"][p]["tasks"][TASK]["closest_approach"] for p in ("expert", "random"))
+    assert expert < 0.02 < random  # [m] the expert's gripper reaches the carrot, random actions do not
+    assert "Closest approach" in (out / "table.md").read_text()
 
 
 def test_rerun_skips_finished_episodes_and_counts_each_once(tmp_path):
@@ -211,6 +214,10 @@ def test_a_crash_in_one_episode_fails_only_that_episode(tmp_path, monkeypatch):
     assert episodes[("crashy", TASK, 0)]["failure_reason"] == C.FAIL_NOT_ON_TARGET
     assert episodes[("crashy", TASK, 2)]["steps"] == 4
     assert summary["tasks"][TASK]["episodes"] == 3
+    # The crashed episode has no closest approach: the mean is over the two that ran.
+    assert crashed["closest_approach"] is None
+    ran = [episodes[("crashy", TASK, s)]["closest_approach"] for s in (0, 2)]
+    assert summary["tasks"][TASK]["closest_approach"] == pytest.approx(sum(ran) / 2)
 
 
 def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path):

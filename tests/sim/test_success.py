@@ -146,6 +146,21 @@ def test_held_source_is_grasped_and_never_a_released_success(env):
     assert info["released_success"] and not info["is_src_obj_grasped"]  # let go on the target at the end
 
 
+@pytest.mark.parametrize("env", ["PutCarrotOnPlate"], indirect=True)
+def test_closest_approach_is_the_running_minimum_of_the_tcp_to_source_distance(env):
+    u = env.unwrapped
+    obs, info = env.reset(seed=0)
+    expert = BridgeExpert(u)
+    expert.reset(0)
+    least = np.inf
+    for step in range(21):  # the expert descends to the carrot and grasps it
+        least = min(least, float(np.linalg.norm(u.tcp_pos() - u.object_pose(u.task.source)[0])))
+        assert info["closest_approach"] == pytest.approx(least)
+        if step < 20:
+            obs, _, _, _, info = env.step(expert.act(obs).action)
+    assert info["closest_approach"] < 0.02
+
+
 @pytest.mark.parametrize("env", ["PutCarrotOnPlate", "PutSpoonOnTowel"], indirect=True)
 @pytest.mark.parametrize("target_yaw", [0.0, np.pi / 4])
 def test_xy_rule_is_the_norm_of_the_half_extents_whatever_the_target_yaw(env, target_yaw):
