@@ -20,6 +20,6 @@ def warning_counts(data: mujoco.MjData) -> np.ndarray:
 def diverged(data: mujoco.MjData, counts_before: np.ndarray) -> bool:
     """Whether the steps since `counts_before = warning_counts(data)` diverged."""
     return bool(
-        (data.warning.number[_WARNINGS] != counts_before).any()
+        (warning_counts(data) != counts_before).any()
         or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all())
     )
