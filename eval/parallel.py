@@ -58,7 +58,7 @@ def crashed_result(item: Item, suite_name: str, error: str) -> dict:
         C.INFO_CONFIG_INDEX: None,
         C.INFO_INSTRUCTION: None,
         **{key: False for key in suite.result_flags},
-        **{key: 0.0 if key in (C.INFO_SPL, C.INFO_SDTW) else None for key in suite.result_values},
+        **{key: 0.0 if key in C.SUCCESS_WEIGHTED_KEYS else None for key in suite.result_values},
         "steps": 0,
         C.INFO_FAILURE_REASON: C.FAIL_CRASHED,
         "traceback": error,

@@ -25,6 +25,7 @@ RATE_KEYS = {  # result key -> summary key
     C.INFO_GRASPED_EVER: "grasp_rate",
     C.INFO_MOVED_CORRECT: "moved_correct_obj_rate",
 }
+MEAN_KEYS = {C.INFO_CLOSEST_APPROACH: "closest_approach"}  # result key -> summary key: [m] means
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -73,7 +74,6 @@ class EpisodeLog:
         os.replace(tmp, self.path)
 
 
-MEAN_KEYS = {C.INFO_CLOSEST_APPROACH: "closest_approach"}  # result key -> summary key: [m] means
 # Navigation (VLN-CE): rates of the boolean results and means of the numeric ones, in the table's order.
 NAV_RATE_KEYS = {C.INFO_SUCCESS: "success_rate", C.INFO_ORACLE_SUCCESS: "oracle_success_rate"}
 NAV_MEAN_KEYS = {  # result key -> summary key

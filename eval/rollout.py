@@ -36,7 +36,7 @@ def run_episode(env, policy, seed: int, options: dict | None = None, states: lis
     result = {key: bool(info[key]) for key in flags}
     result.update({key: float(info[key]) for key in values})
     if failure is not None:
-        for key in (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_SPL, C.INFO_SDTW):
+        for key in (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, *C.SUCCESS_WEIGHTED_KEYS):
             if key in result:
                 result[key] = False if key in flags else 0.0
     out = {

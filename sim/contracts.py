@@ -106,6 +106,7 @@ INFO_FORCED_STOP = "forced_stop"  # an early-stop rule, not the agent, ended the
 INFO_ROOM = "room"  # type of the room the base is in (None in a doorway's wall line)
 NAV_METRIC_KEYS = (INFO_DISTANCE_TO_GOAL, INFO_ORACLE_SUCCESS, INFO_PATH_LENGTH, INFO_SPL, INFO_NDTW,
                    INFO_SDTW, INFO_REFERENCE_LENGTH)  # fmt: skip
+SUCCESS_WEIGHTED_KEYS = (INFO_SPL, INFO_SDTW)  # 0 in a failed episode's result (a crash or a NaN action too)
 
 # Episode caps (DESIGN.md 3.3): the OneVLA release's 120 steps; SimplerEnv's 60 as an option.
 MANI_MAX_STEPS = 120
