@@ -6,6 +6,8 @@ the layout from its config); everything else does.
 
 import numpy as np
 
+from onevla.errors import ActionError
+
 # --- Unified action (11 dims) ---------------------------------------------------------------------------
 # [p_forward, p_turn_left, p_turn_right, p_stop | dx, dy, dz, droll, dpitch, dyaw, gripper]
 ACTION_DIM = 11
@@ -122,18 +124,18 @@ def validate_action(action) -> np.ndarray:
     """The unified action as every env takes it: shape (ACTION_DIM,) and finite, else a clear ActionError
     (rejected before it reaches `data.ctrl`: MuJoCo would silently zero all controls on NaN); clipped to
     the action bounds.  -> (ACTION_DIM,) float64"""
-    from onevla.errors import ActionError
-
-    a = np.asarray(action, dtype=np.float64)
+    a = np.array(action, dtype=np.float64)  # a copy: clipped in place below
     if a.shape != (ACTION_DIM,):
         raise ActionError(
             f"action must have shape ({ACTION_DIM},) (the unified action {', '.join(ACTION_NAMES)}); "
             f"got shape {a.shape}"
         )
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         bad = [ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
         raise ActionError(f"action has non-finite values in {bad}; rejected before reaching the simulator")
-    return np.clip(a, ACTION_LOW, ACTION_HIGH)
+    # = np.clip(a, ACTION_LOW, ACTION_HIGH) at a third of its cost per call (every env step makes one)
+    np.maximum(a, ACTION_LOW, out=a)
+    return np.minimum(a, ACTION_HIGH, out=a)
 
 
 def rot6d_from_matrix(R: np.ndarray) -> np.ndarray:

@@ -100,7 +100,7 @@ class _Track:
     steps: int = 0
     cap: int = 0
     path_length: float = 0.0
-    last_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    last_xy: tuple[float, float] = (0.0, 0.0)
     distance: float = math.inf
     best_distance: float = math.inf
     last_progress_step: int = 0
@@ -176,7 +176,7 @@ class NavEnv(gym.Env):
         x, y, yaw = episode.start
         d.qpos[self._qadr : self._qadr + 7] = (x, y, self._z0, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))
         mujoco.mj_forward(m, d)
-        xy = np.array([x, y])
+        xy = (float(x), float(y))
         reference = M.resample(episode.reference_path)
         cap = self.config.max_steps
         if self.config.relative_cap is not None:
@@ -189,7 +189,7 @@ class NavEnv(gym.Env):
 
     def step(self, action):
         action = C.validate_action(action)
-        command = int(np.argmax(action[C.NAV_SLICE]))
+        command = int(action[C.NAV_SLICE].argmax())
         track = self._track
         track.command = C.NAV_COMMANDS[command]
         if command == C.NAV_STOP_INDEX:
@@ -198,8 +198,8 @@ class NavEnv(gym.Env):
             self._execute(command)
         track.steps += 1
         x, y, _ = self.pose()
-        xy = np.array([x, y])
-        track.path_length += float(np.linalg.norm(xy - track.last_xy))
+        xy = (x, y)
+        track.path_length += math.hypot(x - track.last_xy[0], y - track.last_xy[1])
         track.last_xy = xy
         self._update_metrics(xy)
         if not track.stopped:
@@ -330,7 +330,7 @@ class NavEnv(gym.Env):
         self._renderer.update_scene(self.data, camera=camera, scene_option=EGO_SCENE_OPTION)
         return self._renderer.render()
 
-    def _update_metrics(self, xy: np.ndarray) -> None:
+    def _update_metrics(self, xy: tuple[float, float]) -> None:
         track = self._track
         track.distance = self.distance_to_goal(xy)
         track.oracle |= track.distance <= self.config.success_radius
