@@ -63,7 +63,9 @@ class BenchConfig:
     model_reps: int = 10  # timed backbone / chunk pairs per preset
     train_steps: int = 15  # steps of the 1- and 2-process tiny training runs (0: skip training metrics)
     eval_episodes: int = 3  # checkpoint-policy episodes per eval measurement (0: skip eval metrics)
-    nav_steps: int = 60  # navigation env steps per measured block, driven by its expert (0: skip navigation)
+    # Navigation env steps per measured block, driven by its expert (0: skip navigation): about 7 episodes, so
+    # a block's median moves by about 0.005 from run to run on idle cores (at 60 steps: by 0.01).
+    nav_steps: int = 240
 
     def __post_init__(self):
         from onevla.sim.bridge_env import BridgeEnvConfig
