@@ -9,7 +9,12 @@ chunk over the steps inside the episode:
   steps, the share predicted STOP).
 `action_blind` is the action loss of the same samples and flow noise with every image zeroed: its gap to
 `action` is how much the actions depend on the images (near zero: the model ignores them, as a blind policy).
+Every action metric sees the prompt a policy acts on by default, without the chain of thought: the CoT names
+where the objects are, so with it in the prompt `action_blind` could read their positions from the text.
+`text` is the chain of thought's next-token loss on the same samples with their CoT.
 """
+
+import dataclasses
 
 import numpy as np
 import torch
@@ -37,19 +42,24 @@ def validate(model, data, batch_size: int, batches: int, device) -> dict[str, fl
         sums: dict[str, list[float]] = {}
         generator = torch.Generator(device=device).manual_seed(VAL_SEED)
         blind_generator = torch.Generator(device=device).manual_seed(VAL_SEED)  # the same noise, no images
+        text_generator = torch.Generator(device=device).manual_seed(VAL_SEED)
         for start in range(0, len(samples), batch_size):
-            chunk = samples[start : start + batch_size]
-            batch = {k: v.to(device) for k, v in model.processor(chunk).items()}
+            chunk = samples[start : start + batch_size]  # with their chains of thought
+            plain = [dataclasses.replace(s, text=None) for s in chunk]  # as the policy acts: no CoT
+            batch = {k: v.to(device) for k, v in model.processor(plain).items()}
             _, metrics = model.compute_loss(batch, generator=generator)
             for key, value in metrics.items():
                 sums.setdefault(key, []).append(value)
             if kind == "vqa":
                 continue
-            blind = model.processor([s.blanked() for s in chunk])
+            if any(s.text for s in chunk):
+                texted = {k: v.to(device) for k, v in model.processor(chunk).items()}
+                _, text_metrics = model.compute_loss(texted, generator=text_generator)
+                sums.setdefault("loss/text", []).append(text_metrics["loss/text"])
+            blind = model.processor([s.blanked() for s in plain])
             _, blind_metrics = model.compute_loss({k: v.to(device) for k, v in blind.items()},
                                                   generator=blind_generator)  # fmt: skip
             sums.setdefault("action_blind", []).append(blind_metrics["loss/action"])
-            plain = [s.__class__(**{**s.__dict__, "text": None}) for s in chunk]
             pred = model.sample_actions(plain, seed=VAL_SEED + start)  # (B, T, A) env units
             label = np.stack([s.actions for s in chunk])
             mask = np.stack([s.chunk_mask for s in chunk]).astype(bool)  # (B, T)

@@ -202,12 +202,11 @@ def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datas
     _assert_same_params(_params(tmp_path / "one", 2), _params(tmp_path / "two", 2), atol=1e-6)
 
 
-def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeypatch):
-    """`val/<kind>/action_blind` is the same samples and noise with images zeroed: equal to `action` when the
-    images already are zero, different when they are not."""
+def _val_model(datasets):
+    """A tiny model whose head reads its context (at init AdaLN-zero ignores it: its zeroed gates are woken),
+    and the training data of the test datasets."""
     from onevla.model.modeling import OneVLA
     from onevla.model.processor import OneVLAProcessor
-    from onevla.train import validation
     from onevla.train.data import TrainData
     from onevla.train.trainer import model_config
 
@@ -216,10 +215,19 @@ def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeyp
     data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed)
     torch.manual_seed(0)
     model = OneVLA(mconfig, OneVLAProcessor(mconfig, data.normalizer()))
-    with torch.no_grad():  # AdaLN-zero: at init the head ignores its context; wake its zeroed gates
+    with torch.no_grad():
         for p in model.head.parameters():
             if not p.any():
                 p.normal_(0, 0.05)
+    return model, data
+
+
+def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeypatch):
+    """`val/<kind>/action_blind` is the same samples and noise with images zeroed: equal to `action` when the
+    images already are zero, different when they are not."""
+    from onevla.train import validation
+
+    model, data = _val_model(datasets)
     seeing = validation.validate(model, data, 4, 1, torch.device("cpu"))
     for kind in ("mani", "navi"):
         assert seeing[f"val/{kind}/action_blind"] != pytest.approx(seeing[f"val/{kind}/action"], abs=1e-6)
@@ -229,6 +237,25 @@ def test_blind_validation_loss_differs_only_through_the_images(datasets, monkeyp
     blank = validation.validate(model, data, 4, 1, torch.device("cpu"))
     for kind in ("mani", "navi"):
         assert blank[f"val/{kind}/action_blind"] == pytest.approx(blank[f"val/{kind}/action"], abs=1e-6)
+
+
+def test_validation_actions_see_the_prompt_without_the_chain_of_thought(datasets, monkeypatch):
+    """The CoT names where the objects are, so the action metrics (`action`, `action_blind`, the open-loop
+    errors) are measured without it, as the policy acts; `text` is measured on the same samples with it."""
+    from onevla.train import validation
+
+    model, data = _val_model(datasets)
+    assert any(s.text for s in validation.val_samples(data, "mani", 4))  # the recorded frames carry CoT
+    with_cot = validation.validate(model, data, 4, 1, torch.device("cpu"))
+
+    sample = validation.val_samples
+    monkeypatch.setattr(
+        validation, "val_samples", lambda *a: [dataclasses.replace(s, text=None) for s in sample(*a)]
+    )
+    without = validation.validate(model, data, 4, 1, torch.device("cpu"))
+    assert "val/mani/text" in with_cot and "val/mani/text" not in without
+    for key in ("action", "action_blind", "l1_delta", "gripper_sign_acc"):
+        assert with_cot[f"val/mani/{key}"] == pytest.approx(without[f"val/mani/{key}"], abs=1e-6)
 
 
 def test_state_dropout_reaches_the_models_loss_and_is_checked_there(datasets):
