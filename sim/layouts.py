@@ -4,13 +4,22 @@ Two splits (DESIGN.md 3.3):
 - `benchmark`: SimplerEnv's protocol, 24 fixed configurations per task: the source and target on two
   distinct corners of a square of +-`GRID_HALF` around the workspace centre (12 ordered pairs), times two
   source yaws, with the nominal look (no distractors, nominal colours, lights and camera).
-- `train`: positions drawn uniformly within +-`TRAIN_HALF` of the centre (which contains the benchmark
-  grid), yaws drawn, and a randomisation level for everything else:
+- `train`: the target drawn uniformly within +-`TARGET_HALF` of the centre, the source within +-`TRAIN_HALF`
+  (which contains the benchmark grid) at a drawn angle from the target's direction (below), yaws drawn,
+  and a randomisation level for everything else:
     none: poses only;
     low:  + small colour, lighting and camera jitter, up to 1 distractor, paraphrased instructions;
     full: + wide colours, lighting and light placement, camera jitter (+-2.5 cm, +-2 deg of view), up to
           3 distractors.
 A layout is a plain JSON-able dataclass, so an episode's scene is recorded next to its data.
+
+Why the angle is drawn. The gripper starts over the centre. Drawing both positions uniformly in one square
+and rejecting overlaps put a large target (a 14-16 cm towel, plate or basket) opposite the source almost
+always: the unit directions of source and target from the centre correlated at -0.6 to -0.7 per axis, and a
+trained model moved away from the target (easy to see) instead of toward the source (its first action was
+-18 mm times the target's direction, with no weight on the source's, on training and benchmark layouts
+alike). The angle between the two directions is drawn uniformly in [0, pi], so where the target stands
+says nothing about which way the source is (the correlation is near 0), and only seeing the source does.
 """
 
 from dataclasses import asdict, dataclass, field
@@ -24,13 +33,16 @@ from onevla.sim.tasks.base import BridgeTask
 SPLITS = ("train", "benchmark")
 LEVELS = ("none", "low", "full")
 GRID_HALF = 0.075  # [m] SimplerEnv's half edge of the benchmark square
-TRAIN_HALF = 0.09  # [m] half edge of the square training positions are drawn from
+TRAIN_HALF = 0.09  # [m] half edge of the square training source positions are drawn from
+TARGET_HALF = (
+    0.13  # [m] half edge of the square training target positions lie in (its footprint on the table)
+)
 N_BENCHMARK = 24
 _CORNERS = ((-1, -1), (-1, 1), (1, 1), (1, -1))
 _BENCHMARK_PAIRS = tuple((i, j) for i in range(4) for j in range(4) if i != j)
 FOOTPRINT_MARGIN = 0.01  # [m] clearance kept between any two objects' footprints at reset
 DISTRACTOR_REGION = ((0.16, 0.46), (-0.24, 0.24))  # [m] base-frame x and y ranges
-MAX_TRIES = 200
+MAX_TRIES = 2000  # draws per object; a source in line with a large target fits in about 1 of 50
 
 
 @dataclass(frozen=True)
@@ -119,17 +131,24 @@ def sample_layout(task: BridgeTask, level: str, rng: np.random.Generator) -> Epi
     target_yaw_range = {"none": 0.0, "low": 0.3, "full": np.pi}[level]
     if OBJECTS[task.target].name in ("towel", "basket"):
         target_yaw_range = min(target_yaw_range, 0.4)  # a square cloth and a basket are placed squarely
+    # The angle between the source's and the target's directions from the centre is drawn once and kept
+    # through the retries, so rejected draws do not bias it (module docstring).
+    angle = rng.uniform(0, np.pi) * rng.choice((-1.0, 1.0))
     rejected = 0
     for _ in range(MAX_TRIES):
-        src_xy = WORKSPACE_CENTER + rng.uniform(-TRAIN_HALF, TRAIN_HALF, 2)
-        tgt_xy = WORKSPACE_CENTER + rng.uniform(-TRAIN_HALF, TRAIN_HALF, 2)
+        tgt_off = rng.uniform(-TARGET_HALF, TARGET_HALF, 2)
+        heading = np.arctan2(tgt_off[1], tgt_off[0]) + angle
+        src_off = rng.uniform(0, TRAIN_HALF * np.sqrt(2)) * np.array([np.cos(heading), np.sin(heading)])
+        src_xy, tgt_xy = WORKSPACE_CENTER + src_off, WORKSPACE_CENTER + tgt_off
         source = Pose2D(float(src_xy[0]), float(src_xy[1]), float(rng.uniform(-np.pi / 2, np.pi / 2)))
         target = Pose2D(float(tgt_xy[0]), float(tgt_xy[1]), float(rng.uniform(-1, 1) * target_yaw_range))
-        if not footprints_overlap(task.source, source, task.target, target, FOOTPRINT_MARGIN):
+        if np.all(np.abs(src_off) <= TRAIN_HALF) and not footprints_overlap(
+            task.source, source, task.target, target, FOOTPRINT_MARGIN
+        ):
             break
         rejected += 1
     else:
-        raise SceneError(f"no non-overlapping layout for {task.name} in {MAX_TRIES} draws; widen TRAIN_HALF")
+        raise SceneError(f"no non-overlapping layout for {task.name} in {MAX_TRIES} draws; widen TARGET_HALF")
 
     n_distractors = {"none": 0, "low": int(rng.integers(0, 2)), "full": int(rng.integers(0, 4))}[level]
     distractors: dict[str, Pose2D] = {}

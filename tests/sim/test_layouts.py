@@ -5,7 +5,15 @@ import itertools
 import numpy as np
 import pytest
 
-from onevla.sim.layouts import FOOTPRINT_MARGIN, GRID_HALF, N_BENCHMARK, TRAIN_HALF, footprints_overlap
+from onevla.sim.layouts import (
+    FOOTPRINT_MARGIN,
+    GRID_HALF,
+    N_BENCHMARK,
+    TARGET_HALF,
+    TRAIN_HALF,
+    footprints_overlap,
+    sample_layout,
+)
 from onevla.sim.tabletop import WORKSPACE_CENTER
 from onevla.sim.tasks import TASKS
 
@@ -17,8 +25,8 @@ def _env_id(task_name: str) -> str:
     return TASKS[task_name].env_id("WidowX")
 
 
-def _in_training_square(pose) -> bool:
-    return bool(np.all(np.abs(np.array([pose.x, pose.y]) - WORKSPACE_CENTER) <= TRAIN_HALF + 1e-12))
+def _in_training_square(pose, half: float = TRAIN_HALF) -> bool:
+    return bool(np.all(np.abs(np.array([pose.x, pose.y]) - WORKSPACE_CENTER) <= half + 1e-12))
 
 
 @pytest.mark.parametrize("task_name", TASK_NAMES)
@@ -72,7 +80,7 @@ def test_benchmark_footprints_never_overlap_and_lie_inside_training_ranges(share
         # Margin 0, not the sampler's FOOTPRINT_MARGIN: the spoon turned a quarter turn ends exactly 1 cm
         # from the towel, on that margin's boundary.
         assert not footprints_overlap(task.source, lo.source, task.target, lo.target, margin=0.0)
-        assert _in_training_square(lo.source) and _in_training_square(lo.target)
+        assert _in_training_square(lo.source) and _in_training_square(lo.target, TARGET_HALF)
         assert -np.pi / 2 <= lo.source.yaw <= np.pi / 2  # the training yaw range of the source
         for name, pose in ((task.source, lo.source), (task.target, lo.target)):  # not pushed while settling
             pos, _ = env.unwrapped.object_pose(name)
@@ -100,8 +108,28 @@ def test_full_training_layouts_never_overlap_and_are_reproducible(shared_env, ma
                 name_a,
                 name_b,
             )
-        assert _in_training_square(lo.source) and _in_training_square(lo.target)
+        assert _in_training_square(lo.source) and _in_training_square(lo.target, TARGET_HALF)
         for name, pose in placed.items():  # nothing was pushed aside while settling
             pos, _ = env_a.unwrapped.object_pose(name)
             assert np.linalg.norm(pos[:2] - (pose.x, pose.y)) < 0.005, (seed, name)
     assert n_distractors > 0  # level full does place distractors, so their checks ran
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_where_the_target_stands_says_nothing_about_which_way_the_source_is(task_name):
+    """Over 600 drawn layouts the unit directions of source and target from the centre (where the gripper
+    starts) are uncorrelated per axis. Drawing both uniformly in one square and rejecting overlaps gave
+    -0.6 to -0.7 for the large targets, and a trained model learnt to move away from the target."""
+    task = TASKS[task_name]
+    src, tgt = [], []
+    for seed in range(600):
+        lo = sample_layout(task, "low", np.random.default_rng(seed))
+        src.append((lo.source.x, lo.source.y))
+        tgt.append((lo.target.x, lo.target.y))
+    u_src, u_tgt = (np.array(v) - WORKSPACE_CENTER for v in (src, tgt))
+    u_src /= np.linalg.norm(u_src, axis=1, keepdims=True)
+    u_tgt /= np.linalg.norm(u_tgt, axis=1, keepdims=True)
+    for axis in range(2):
+        assert abs(np.corrcoef(u_src[:, axis], u_tgt[:, axis])[0, 1]) < 0.15, axis
+    # Sources still reach the benchmark's corners (both offsets at least 6 cm) in a share of the layouts.
+    assert np.mean(np.min(np.abs(np.array(src) - WORKSPACE_CENTER), axis=1) >= 0.06) > 0.03
