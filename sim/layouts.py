@@ -17,8 +17,8 @@ Why the angle is drawn. The gripper starts over the centre. Drawing both positio
 and rejecting overlaps put a large target (a 14-16 cm towel, plate or basket) opposite the source almost
 always: the unit directions of source and target from the centre correlated at -0.6 to -0.7 per axis, and a
 trained model moved away from the target (easy to see) instead of toward the source (its first action was
--18 mm times the target's direction, with no weight on the source's, on training and benchmark layouts
-alike). The angle between the two directions is drawn uniformly in [0, pi], so where the target stands
+-12 to -19 mm times the target's direction, with no weight on the source's, on training and benchmark
+layouts alike). The angle between the two directions is drawn uniformly in [0, pi], so where the target stands
 says nothing about which way the source is (the correlation is near 0), and only seeing the source does.
 """
 
@@ -34,9 +34,7 @@ SPLITS = ("train", "benchmark")
 LEVELS = ("none", "low", "full")
 GRID_HALF = 0.075  # [m] SimplerEnv's half edge of the benchmark square
 TRAIN_HALF = 0.09  # [m] half edge of the square training source positions are drawn from
-TARGET_HALF = (
-    0.13  # [m] half edge of the square training target positions lie in (its footprint on the table)
-)
+TARGET_HALF = 0.13  # [m] half edge of the square the training target's centre is drawn in
 N_BENCHMARK = 24
 _CORNERS = ((-1, -1), (-1, 1), (1, 1), (1, -1))
 _BENCHMARK_PAIRS = tuple((i, j) for i in range(4) for j in range(4) if i != j)
