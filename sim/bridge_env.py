@@ -301,6 +301,23 @@ class BridgeEnv(gym.Env):
         p, R = self._T_base()
         return R.T @ (self.data.xpos[self._body[name]] - p)
 
+    def image_keypoints(self) -> np.ndarray:
+        """Privileged truth for training: the source's, the target's and the tool centre's (x, y) in the
+        KEYPOINT_CAMERA image, normalised to [-1, 1] (x rightward, y downward), in C.KEYPOINT_NAMES order.
+        Pinhole projection with the camera's pose and vertical field of view (the images are square).
+        (KEYPOINT_DIM,) float32"""
+        m, d = self.model, self.data
+        cam = m.camera(C.KEYPOINT_CAMERA).id
+        R = d.cam_xmat[cam].reshape(3, 3)  # camera axes in world: x right, y up, looking along -z
+        points = (d.xpos[self._body[self.task.source]], d.xpos[self._body[self.task.target]],
+                  d.site_xpos[self._tcp])  # fmt: skip
+        focal = 1.0 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
+        out = []
+        for p in points:
+            x, y, z = R.T @ (p - d.cam_xpos[cam])
+            out += [focal * x / -z, -focal * y / -z]
+        return np.array(out, np.float32)
+
     def physics_state(self) -> np.ndarray:
         """The full physics state (`mj_getState`, FULLPHYSICS): what a replay restores.  (n,) float64"""
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS

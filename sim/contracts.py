@@ -68,6 +68,14 @@ STATE_DIM = 14
 
 CAMERAS = (CAM_THIRD_PERSON, CAM_WRIST)  # manipulation cameras
 NAV_CAMERAS = (CAM_EGO,)
+
+# --- Keypoints: where things are in the image, from sim truth (manipulation datasets; training only) -----
+# (x, y) of the source object's centre, the target object's and the tool centre in the KEYPOINT_CAMERA
+# image, normalised so the image spans [-1, 1] on each axis (x rightward, y downward; the CNN tower's
+# position code uses the same axes). Recorded per frame; no policy observes them.
+KEYPOINT_CAMERA = CAM_THIRD_PERSON
+KEYPOINT_NAMES = ("source_x", "source_y", "target_x", "target_y", "tcp_x", "tcp_y")
+KEYPOINT_DIM = len(KEYPOINT_NAMES)
 # The instruction's gymnasium Text space: printable ASCII with the space (gymnasium's default has none).
 INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))
 MAX_INSTRUCTION_LEN = 1024  # characters; RxR-style navigation instructions run to about 900

@@ -9,6 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from onevla.errors import ConfigError
+from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.check import check_dataset
 from onevla.sim.data.generate import GENERATION_META, GenerateConfig, generate
@@ -53,6 +54,12 @@ def test_generated_dataset_passes_check_and_holds_every_item(one_worker):
     assert reader.vqa(0) and all(row["answer"] for row in reader.vqa(0))
     # DART: the executed action differs from the clean label somewhere, the label stays within bounds.
     assert not np.array_equal(episode[S.ACTION], episode[S.ACTION_EXECUTED])
+    # Keypoints: per frame, in the image; the source is carried onto the target, which stays where it was.
+    keypoints = episode[S.KEYPOINTS]
+    assert keypoints.shape == (len(episode[S.ACTION]), C.KEYPOINT_DIM) and np.all(np.abs(keypoints) < 1)
+    source, target = keypoints[:, 0:2], keypoints[:, 2:4]
+    assert np.linalg.norm(source[-1] - target[-1]) < 0.5 * np.linalg.norm(source[0] - target[0])
+    assert np.abs(target - target[0]).max() < 0.05
 
 
 def test_two_workers_write_the_same_dataset_as_one(one_worker, tmp_path):
