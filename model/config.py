@@ -123,12 +123,16 @@ class LossConfig:
     other_dims_weight: float = 0.01  # weight of the other task's (padding) dims: near zero, keeps them ~0
     supervise_padded_chunk: bool = True  # supervise chunk steps padded past an episode's end (DESIGN 3.5)
     noise_draws: int = 1  # flow-noise draws per sample per step (the backbone runs once for all of them)
+    # Auxiliary regression of the sample's image keypoints (where its objects and the tool centre are in the
+    # third-person image, OneVLAConfig.keypoint_dim numbers) from the language model's last prompt state.
+    lambda_keypoints: float = 0.0
     # Training only: per-sample probability that the head's state token gets the mean state (0 after
     # normalisation), so the actions cannot be read off the proprioception and the instruction alone.
     state_dropout: float = 0.0
 
     def __post_init__(self):
-        for name in ("lambda_action", "lambda_text", "lambda_vlm", "stop_weight", "other_dims_weight"):
+        for name in ("lambda_action", "lambda_text", "lambda_vlm", "lambda_keypoints", "stop_weight",
+                     "other_dims_weight"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ConfigError(f"loss.{name} must be >= 0; got {getattr(self, name)}")
         _positive("loss.noise_draws", self.noise_draws)
@@ -160,6 +164,7 @@ class OneVLAConfig:
     cameras: tuple[str, ...] = ("third_person",)  # observation images used, in this order
     max_history_frames: int = 8  # navigation: earlier frames shown, chosen by history_indices
     use_state: bool = True  # feed the proprioceptive state to the head as a token
+    keypoint_dim: int = 6  # outputs of the keypoint head (loss.lambda_keypoints; 0: no head)
     max_new_text_tokens: int = 96  # generate(): text tokens before </text> is forced
     system_prompt: str = ""  # optional system turn before the user's (empty: none)
 
@@ -169,6 +174,8 @@ class OneVLAConfig:
             raise ConfigError("cameras must name at least one observation image")
         if self.max_history_frames < 0:
             raise ConfigError(f"max_history_frames must be >= 0; got {self.max_history_frames}")
+        if self.keypoint_dim < 0:
+            raise ConfigError(f"keypoint_dim must be >= 0; got {self.keypoint_dim}")
         _positive("max_new_text_tokens", self.max_new_text_tokens)
         nav, mani = self.layout.nav_dims, self.layout.mani_dims
         if max(nav + mani) >= self.head.action_dim or len(set(nav) | set(mani)) != len(nav + mani):

@@ -1,11 +1,14 @@
 """OneVLA: a Qwen2.5-VL backbone and a unified flow-matching DiT action head, with two verbs.
 
 - `compute_loss(batch) -> (loss, metrics)`: L = lambda_action L_action + lambda_text L_text + lambda_vlm
-  L_vlm (DESIGN.md 3.6). L_action is the head's flow-matching loss, weighted per dim by the sample's task
-  (its own dims 1, STOP `stop_weight`, the other task's padding dims `other_dims_weight`) and by the chunk
-  mask; L_text the next-token cross-entropy over the `<text>...</text>` span of embodied samples; L_vlm over
-  the answers of VQA samples, which carry no action loss. A term with nothing to supervise in a batch is
-  absent (0, never NaN).
+  L_vlm (DESIGN.md 3.6) + lambda_keypoints L_keypoints. L_action is the head's flow-matching loss,
+  weighted per dim by the sample's task (its own dims 1, STOP `stop_weight`, the other task's padding dims
+  `other_dims_weight`) and by the chunk mask; L_text the next-token cross-entropy over the
+  `<text>...</text>` span of embodied samples; L_vlm over the answers of VQA samples, which carry no action
+  loss. L_keypoints is the MSE of a small MLP on the last prompt state (`<action>`) against the sample's
+  image keypoints (where its source, target and tool centre are in the third-person image): a direct signal
+  to find the objects, which the action loss gives only through the few approach steps of an episode. A
+  term with nothing to supervise in a batch is absent (0, never NaN).
 - `sample_actions(obs) -> (T, A)`: the backbone runs once on the prompt ending in `<action>`, the head
   integrates N Euler steps on its cached context. Noise comes from `seed`, so a call is reproducible.
 - `generate(obs) -> (text, actions)`: greedy decoding with the KV cache after `<text>` until `</text>`,
@@ -52,6 +55,9 @@ class OneVLA(nn.Module):
         cnn = v.tower == "cnn"
         self.cnn = CNNTower(v.cnn_channels, hidden, v.patch_size, v.cnn_position) if cnn else None
         self.head = FlowMatchingActionHead(config.head, cond_dim=hidden)
+        k = config.keypoint_dim
+        self.keypoint_head = (nn.Sequential(nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, k))
+                              if k else None)  # fmt: skip
         tok = self.processor.tokenizer
         self._text_start, self._text_end, self._action_start = tok.convert_tokens_to_ids(
             [TEXT_START, TEXT_END, ACTION_START]
@@ -148,6 +154,15 @@ class OneVLA(nn.Module):
             for task, select in (("navi", task_is_nav), ("mani", ~task_is_nav)):
                 if select.any():
                     metrics[f"loss/action/{task}"] = float(per_sample[select].mean().detach())
+        # Keypoints: regressed from the last real position (`<action>`), which attends to the whole prompt.
+        has_keypoints = batch[B.HAS_KEYPOINTS]
+        if self.keypoint_head is not None and cfg.lambda_keypoints > 0 and has_keypoints.any():
+            idx = has_keypoints.nonzero().squeeze(1)
+            last = batch[B.ATTENTION_MASK][idx].sum(1) - 1
+            pred = self.keypoint_head(hidden[idx, last])
+            term = F.mse_loss(pred.float(), batch[B.KEYPOINTS][idx])
+            total = total + cfg.lambda_keypoints * term
+            metrics["loss/keypoints"] = float(term.detach())
         metrics["loss"] = float(total.detach())
         return total, metrics
 

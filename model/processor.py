@@ -63,6 +63,7 @@ class Sample:
     answer: str | None = None  # VQA: the answer to supervise
     actions: np.ndarray | None = None  # float32 (T, A) unnormalised chunk target
     chunk_mask: np.ndarray | None = None  # float32 (T,): 0 for steps padded past the episode's end
+    keypoints: np.ndarray | None = None  # float32 (K,): image keypoints to regress (training only)
 
     def blanked(self) -> "Sample":
         """The same sample with every image (and history frame) zeroed: what a blind policy sees, and how
@@ -223,7 +224,22 @@ class OneVLAProcessor:
             B.ACTIONS: torch.from_numpy(actions),
             B.CHUNK_MASK: torch.from_numpy(chunk),
             B.HAS_ACTION: torch.from_numpy(has_action),
+            **self._keypoints(samples, has_action),
         }
+
+    def _keypoints(self, samples: list[Sample], has_action: np.ndarray) -> dict[str, torch.Tensor]:
+        """The keypoint targets of the action samples that carry them (VQA samples supervise none)."""
+        k = self.config.keypoint_dim
+        keypoints = np.zeros((len(samples), k), np.float32)
+        has = np.zeros(len(samples), bool)
+        for i, s in enumerate(samples):
+            if s.keypoints is None or not has_action[i] or not k:
+                continue
+            kp = np.asarray(s.keypoints, np.float32)
+            if kp.shape != (k,):
+                raise ConfigError(f"sample keypoints must have shape ({k},) (keypoint_dim); got {kp.shape}")
+            keypoints[i], has[i] = kp, True
+        return {B.KEYPOINTS: torch.from_numpy(keypoints), B.HAS_KEYPOINTS: torch.from_numpy(has)}
 
     def _norm(self) -> Normalizer:
         if self.normalizer is None:

@@ -175,7 +175,9 @@ class TrainData:
         with_text: carry the frame's chain of thought (None when the frame has none; ignored for VQA).
         augment_px: shift every image (history frames too) by its own random integer offset (dy, dx) in
         [-augment_px, augment_px] [px] drawn from `rng`, padding by edge replication and cropping back to
-        the stored size (DESIGN.md 3.6a's +-4 px random shift); 0 draws nothing and returns stored pixels."""
+        the stored size (DESIGN.md 3.6a's +-4 px random shift); 0 draws nothing and returns stored pixels.
+        Embodied samples of datasets with image keypoints carry them (when the model sees their camera),
+        moved with their image's shift."""
         n = self.size(split, kind)
         if not 0 <= item < n:
             raise IndexError(f"{split} {kind} item {item} out of range [0, {n})")
@@ -207,9 +209,16 @@ class TrainData:
             sample.actions, sample.chunk_mask = chunk, mask.astype(np.float32)
             cot = frame.get(S.COT)
             sample.text = cot if with_text and cot else None
+            if frame.get(S.KEYPOINTS) is not None and C.KEYPOINT_CAMERA in self.config.cameras:
+                sample.keypoints = np.asarray(frame[S.KEYPOINTS], np.float32)
         if augment_px:
-            sample.images = {cam: random_shift(img, augment_px, rng) for cam, img in sample.images.items()}
-            sample.history = [random_shift(img, augment_px, rng) for img in sample.history]
+            shifted = {cam: random_shift(img, augment_px, rng) for cam, img in sample.images.items()}
+            sample.images = {cam: img for cam, (img, _) in shifted.items()}
+            sample.history = [random_shift(img, augment_px, rng)[0] for img in sample.history]
+            if sample.keypoints is not None:  # they move with the pixels of their camera's image
+                (dy, dx), (h, w) = shifted[C.KEYPOINT_CAMERA][1], sample.images[C.KEYPOINT_CAMERA].shape[:2]
+                move = np.tile([2 * dx / w, 2 * dy / h], C.KEYPOINT_DIM // 2)  # (x, y) per keypoint
+                sample.keypoints = (sample.keypoints + move).astype(np.float32)
         return sample
 
     # --- stats and records ----------------------------------------------------------------------------------
@@ -290,14 +299,17 @@ def _decode(reader: DatasetReader, frame: dict, camera: str) -> np.ndarray:
     return image
 
 
-def random_shift(image: np.ndarray, pad_px: int, rng: np.random.Generator) -> np.ndarray:
-    """(H, W, 3) -> (H, W, 3): the image moved by a random integer offset (dy, dx) in [-pad_px, pad_px] [px]
-    (out[y, x] = image[y - dy, x - dx], edge pixels replicated where that falls outside): DrQ's random
-    shift (Kostrikov et al. 2020), as DESIGN.md 3.6a's prototype used it."""
+def random_shift(
+    image: np.ndarray, pad_px: int, rng: np.random.Generator
+) -> tuple[np.ndarray, tuple[int, int]]:
+    """(H, W, 3) -> ((H, W, 3), (dy, dx)): the image moved by a random integer offset (dy, dx) in
+    [-pad_px, pad_px] [px] (out[y, x] = image[y - dy, x - dx], edge pixels replicated where that falls
+    outside), and that offset: DrQ's random shift (Kostrikov et al. 2020), as DESIGN.md 3.6a's prototype
+    used it."""
     dy, dx = (int(v) for v in rng.integers(-pad_px, pad_px + 1, size=2))
     h, w = image.shape[:2]
     padded = np.pad(image, ((pad_px, pad_px), (pad_px, pad_px), (0, 0)), mode="edge")
-    return padded[pad_px - dy : pad_px - dy + h, pad_px - dx : pad_px - dx + w].copy()
+    return padded[pad_px - dy : pad_px - dy + h, pad_px - dx : pad_px - dx + w].copy(), (dy, dx)
 
 
 # --- the mix of kinds ---------------------------------------------------------------------------------------

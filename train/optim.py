@@ -11,10 +11,11 @@ GROUPS = ("language_model", "merger", "vision", "head")  # the per-module learni
 
 def module_groups(model) -> dict[str, list[tuple[str, nn.Parameter]]]:
     """Named parameters of a OneVLA model per group. The language model includes its embeddings and the
-    (tied) lm_head; the merger is Qwen's patch merger or the CNN tower's projection to the LM width."""
+    (tied) lm_head; the merger is Qwen's patch merger or the CNN tower's projection to the LM width; the head
+    group holds the action head and the keypoint head."""
     groups: dict[str, list] = {g: [] for g in GROUPS}
     for name, p in model.named_parameters():  # tied parameters appear once
-        if name.startswith("head."):
+        if name.startswith(("head.", "keypoint_head.")):
             group = "head"
         elif name.startswith("cnn.proj.") or name.startswith("vlm.model.visual.merger."):
             group = "merger"

@@ -34,7 +34,8 @@ from onevla.train.validation import validate
 CONFIG_FILE = "train_config.json"
 METRICS_FILE = "metrics.jsonl"
 DATA_FILE = "data.json"
-TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/action/mani", "loss/action/navi")
+TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/keypoints", "loss/action/mani",
+         "loss/action/navi")  # fmt: skip
 # Fields a resume may change; any other difference from the saved config is refused.
 RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device"}
 
@@ -43,7 +44,8 @@ def model_config(config: TrainConfig):
     """The OneVLA config of a resolved training config (its preset plus the overridden fields)."""
     from onevla.model.config import make_config
 
-    overrides: dict = {"loss": {"noise_draws": config.noise_draws, "state_dropout": config.state_dropout}}
+    overrides: dict = {"loss": {"noise_draws": config.noise_draws, "state_dropout": config.state_dropout,
+                                "lambda_keypoints": config.lambda_keypoints}}  # fmt: skip
     if config.cameras:
         overrides["cameras"] = config.cameras
     if config.image_size:

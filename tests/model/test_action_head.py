@@ -117,7 +117,8 @@ def test_prepared_context_reused_over_euler_steps_equals_a_fresh_context_per_ste
         x = noise.clone()
         for i in range(4):  # the un-cached reference: forward() prepares the context again every step
             x = x + head(x, torch.full((3,), i / 4), cond, cond_mask, state) / 4
-    assert torch.equal(sampled, x)
+    # The same arithmetic; some CPUs' kernels order the sums differently for the two call shapes (1 ulp seen).
+    torch.testing.assert_close(sampled, x, rtol=0, atol=1e-6)
 
 
 def test_flow_time_sampler_weights_the_noisy_end_with_mean_0_4():

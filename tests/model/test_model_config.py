@@ -64,6 +64,7 @@ def test_action_layout_is_the_unified_contract():
     config = make_config("tiny")
     layout = config.layout
     assert config.head.action_dim == C.ACTION_DIM and config.head.state_dim == C.STATE_DIM
+    assert config.keypoint_dim == C.KEYPOINT_DIM
     assert layout.nav_dims == tuple(range(C.NAV_SLICE.start, C.NAV_SLICE.stop))
     assert layout.mani_dims == tuple(range(C.MANI_SLICE.start, C.MANI_SLICE.stop))
     assert layout.stop_dim == C.NAV_STOP_INDEX and layout.gripper_dim == C.GRIPPER_INDEX

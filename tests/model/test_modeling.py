@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import math
 import os
@@ -61,8 +62,15 @@ def text_model():
     return model.eval()
 
 
+def _with_keypoints(sample: Sample, seed: int) -> Sample:
+    return dataclasses.replace(
+        sample, keypoints=np.random.default_rng(seed).uniform(-0.8, 0.8, 6).astype(np.float32)
+    )
+
+
 OVERFIT_CASES = {
     "mani": ([mani_sample(0), mani_sample(1)], "loss/action"),
+    "keypoints": ([_with_keypoints(mani_sample(0), 0), _with_keypoints(mani_sample(1), 1)], "loss/keypoints"),
     "navi": ([nav_sample(0), nav_sample(1)], "loss/action"),
     "vqa": ([vqa_sample(0)], "loss/vlm"),
     "text": ([mani_sample(0, text=COT)], "loss/text"),
@@ -72,7 +80,8 @@ OVERFIT_CASES = {
 @pytest.mark.parametrize("case", list(OVERFIT_CASES))
 def test_model_overfits_one_small_batch_of_each_task_type(case):
     samples, term = OVERFIT_CASES[case]
-    model = tiny_model(0, loss={"noise_draws": 4}, vision={"image_size": 64, "history_image_size": 32})
+    model = tiny_model(0, loss={"noise_draws": 4, "lambda_keypoints": 10.0},
+                       vision={"image_size": 64, "history_image_size": 32})  # fmt: skip
     before = _eval_loss(model, samples, repeats=16)[term]
     _train(model, samples, steps=300)
     after = _eval_loss(model, samples, repeats=16)[term]
@@ -126,6 +135,21 @@ def test_vqa_batch_has_no_action_loss():
     assert "loss/action" not in metrics and metrics["loss/vlm"] > 0
     loss.backward()
     assert all(p.grad is None or not p.grad.any() for p in model.head.parameters())
+
+
+def test_keypoints_are_supervised_with_their_weight_on_action_samples_only():
+    samples = [_with_keypoints(mani_sample(0), 0), mani_sample(1), _with_keypoints(vqa_sample(0), 2)]
+    model = tiny_model(0, loss={"lambda_keypoints": 10.0})
+    batch = model.processor(samples)
+    assert batch[B.HAS_KEYPOINTS].tolist() == [True, False, False]  # the second has none; VQA supervises none
+    loss, metrics = model.compute_loss(batch)
+    loss.backward()
+    assert metrics["loss/keypoints"] > 0
+    assert all(p.grad is not None and p.grad.any() for p in model.keypoint_head.parameters())
+    assert "loss/keypoints" not in tiny_model(0).compute_loss(batch)[1]  # weight 0 (the default): off
+    assert "loss/keypoints" not in model.compute_loss(model.processor(samples[1:]))[1]
+    with pytest.raises(ConfigError, match="keypoints must have shape"):
+        model.processor([dataclasses.replace(samples[0], keypoints=np.zeros(4, np.float32))])
 
 
 def test_task_masks_weight_own_dims_stop_and_padding_dims():
@@ -277,10 +301,14 @@ def test_golden_seeded_forward():
 
 
 def test_trained_model_sees_state_and_images(text_model):
-    """At init the head ignores its conditions (AdaLN-zero gates start at zero); once trained it must not."""
+    """At init the head ignores its conditions (AdaLN-zero gates start at zero, so other inputs give exactly
+    the same actions for the same noise); once trained it must not. The model saw one sample, so how much
+    an input moves its actions is arbitrary: 1e-5 is far above float noise and far below what it moves."""
     obs = mani_sample(0)
     other = Sample(**{**obs.__dict__, "state": obs.state + 0.5})
+    untrained = tiny_model(1).eval()
+    assert np.array_equal(untrained.sample_actions(obs, seed=0), untrained.sample_actions(other, seed=0))
     a = text_model.sample_actions(obs, seed=0)
-    assert not np.allclose(a, text_model.sample_actions(other, seed=0), atol=1e-3)
+    assert not np.allclose(a, text_model.sample_actions(other, seed=0), atol=1e-5)
     blank = Sample(**{**obs.__dict__, "images": {"third_person": image(99)}})
-    assert not np.allclose(a, text_model.sample_actions(blank, seed=0), atol=1e-3)
+    assert not np.allclose(a, text_model.sample_actions(blank, seed=0), atol=1e-5)

@@ -132,7 +132,8 @@ def test_learning_rate_groups_hold_the_configured_rates(tower):
         if tower == "cnn"
         else ("vlm.model.visual.merger.", "vlm.model.visual.")
     )
-    assert all(n.startswith("head.") for n in names["head"]) and names["head"]
+    assert all(n.startswith(("head.", "keypoint_head.")) for n in names["head"]) and names["head"]
+    assert any(n.startswith("keypoint_head.") for n in names["head"])
     assert all(n.startswith(merger) for n in names["merger"]) and names["merger"]
     assert all(n.startswith(vision) and not n.startswith(merger) for n in names["vision"]) and names["vision"]
     assert "vlm.model.language_model.embed_tokens.weight" in names["language_model"]

@@ -1,8 +1,11 @@
 """Helpers for the training tests: small manipulation and navigation-shaped datasets written with the
 project's own writer (through tests/data/tiny_dataset.py), and a tiny two-camera model config."""
 
+import dataclasses
 import sys
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "data"))  # tiny_dataset lives beside the dataset tests
 
@@ -23,17 +26,24 @@ def tiny_config(**overrides):
     return make_config("tiny", **{**defaults, **overrides})
 
 
-def write_dataset(root, lengths, task_type: str, seed: int = 0, empty_cot_every: int = 0) -> list[list[dict]]:
+def write_dataset(
+    root, lengths, task_type: str, seed: int = 0, empty_cot_every: int = 0, keypoints: bool = False
+) -> list[list[dict]]:
     """A dataset of episodes of `lengths` frames, all of `task_type`, episode i from seed `seed + i`, with
-    VQA rows on every other frame. `empty_cot_every` > 0 blanks the chain of thought of every n-th frame.
-    Returns the frames written, one list per episode."""
-    writer = DatasetWriter(root, TINY_SPEC)
+    VQA rows on every other frame. `empty_cot_every` > 0 blanks the chain of thought of every n-th frame;
+    `keypoints` adds random image keypoints to every frame. Returns the frames written, one list per
+    episode."""
+    spec = dataclasses.replace(TINY_SPEC, keypoint_dim=C.KEYPOINT_DIM) if keypoints else TINY_SPEC
+    writer = DatasetWriter(root, spec)
     written = []
     for i, length in enumerate(lengths):
         frames = random_frames(length, seed=seed + i, task_type=task_type)
+        rng = np.random.default_rng([seed + i, 5])
         for t, frame in enumerate(frames):
             if empty_cot_every and t % empty_cot_every == 0:
                 frame[S.COT] = ""
-        writer.write_episode(encode_episode(TINY_SPEC, frames), episode_meta(seed + i), vqa_rows(length))
+            if keypoints:
+                frame[S.KEYPOINTS] = rng.uniform(-0.8, 0.8, C.KEYPOINT_DIM).astype(np.float32)
+        writer.write_episode(encode_episode(spec, frames), episode_meta(seed + i), vqa_rows(length))
         written.append(frames)
     return written
