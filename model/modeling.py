@@ -280,9 +280,10 @@ class OneVLA(nn.Module):
 
 
 def parameter_table(model: OneVLA) -> dict[str, int]:
-    """Parameters per module: language model (embeddings included, tied head once), vision tower, head."""
-    lm = sum(p.numel() for p in model.vlm.model.language_model.parameters())
+    """Parameters per module: language model (embeddings included, tied head once), vision tower, action
+    head and, when there is one, keypoint head."""
     tower = model.cnn if model.cnn is not None else model.vlm.model.visual
-    vision = sum(p.numel() for p in tower.parameters())
-    head = sum(p.numel() for p in model.head.parameters())
-    return {"language_model": lm, "vision_tower": vision, "action_head": head, "total": lm + vision + head}
+    modules = {"language_model": model.vlm.model.language_model, "vision_tower": tower,
+               "action_head": model.head, "keypoint_head": model.keypoint_head}  # fmt: skip
+    table = {name: sum(p.numel() for p in m.parameters()) for name, m in modules.items() if m is not None}
+    return {**table, "total": sum(table.values())}

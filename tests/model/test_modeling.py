@@ -278,6 +278,7 @@ def test_tiny_preset_is_a_few_million_parameters():
     model = OneVLA(config, make_processor(config))
     table = parameter_table(model)
     assert 2e6 < table["language_model"] < 8e6 and table["total"] < 15e6
+    assert 0 < table["keypoint_head"] < 1e5 and table["total"] == sum(table.values()) - table["total"]
 
 
 def test_golden_seeded_forward():
