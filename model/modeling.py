@@ -154,12 +154,10 @@ class OneVLA(nn.Module):
             for task, select in (("navi", task_is_nav), ("mani", ~task_is_nav)):
                 if select.any():
                     metrics[f"loss/action/{task}"] = float(per_sample[select].mean().detach())
-        # Keypoints: regressed from the last real position (`<action>`), which attends to the whole prompt.
         has_keypoints = batch[B.HAS_KEYPOINTS]
         if self.keypoint_head is not None and cfg.lambda_keypoints > 0 and has_keypoints.any():
             idx = has_keypoints.nonzero().squeeze(1)
-            last = batch[B.ATTENTION_MASK][idx].sum(1) - 1
-            pred = self.keypoint_head(hidden[idx, last])
+            pred = self._keypoints(hidden[idx], batch[B.ATTENTION_MASK][idx])
             term = F.mse_loss(pred.float(), batch[B.KEYPOINTS][idx])
             total = total + cfg.lambda_keypoints * term
             metrics["loss/keypoints"] = float(term.detach())
@@ -189,6 +187,23 @@ class OneVLA(nn.Module):
         gen = self._noise_generator(seed)
         actions = self.head.sample(ctx, state, generator=gen, num_steps=num_steps)
         return self.processor.unnormalize_actions(actions.float().cpu().numpy())
+
+    @torch.inference_mode()
+    def predict_keypoints(self, obs: Sample | list[Sample]) -> np.ndarray:
+        """(K,) for one observation, (B, K) for a list: the keypoint head's estimate (image units, as
+        `Sample.keypoints`) from the prompt the action pass sees. Needs a keypoint head (keypoint_dim > 0)."""
+        if self.keypoint_head is None:
+            raise ConfigError("this model has no keypoint head (keypoint_dim = 0)")
+        samples = [obs] if isinstance(obs, Sample) else list(obs)
+        batch = self._to_device(self.processor(samples))
+        hidden, _ = self.encode(batch)
+        out = self._keypoints(hidden, batch[B.ATTENTION_MASK]).float().cpu().numpy()
+        return out[0] if isinstance(obs, Sample) else out
+
+    def _keypoints(self, hidden: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        """(B, K) from each sequence's last real position (`<action>`), which attends to the whole prompt."""
+        last = attention_mask.sum(1) - 1
+        return self.keypoint_head(hidden[torch.arange(hidden.shape[0], device=hidden.device), last])
 
     @torch.inference_mode()
     def sample_actions(self, obs: Sample | list[Sample], seed: int | None = None, num_steps=None):

@@ -12,6 +12,7 @@ from onevla.eval.evaluate import EvalConfig, evaluate
 
 def _commands() -> dict:
     """Verb -> (config class, function). Imported here so `onevla --help` lists every verb."""
+    from onevla.eval.probe import ProbeConfig, probe_main
     from onevla.sim.data.generate import GenerateConfig, generate
     from onevla.tools.bench import BenchConfig, bench_main
     from onevla.tools.data_cmd import DataConfig, data_main
@@ -26,6 +27,7 @@ def _commands() -> dict:
         "data": (DataConfig, data_main),
         "train": (TrainConfig, train_main),
         "eval": (EvalConfig, evaluate),
+        "probe": (ProbeConfig, probe_main),
         "view": (ViewConfig, view_main),
         "demo": (DemoConfig, demo_main),
         "bench": (BenchConfig, bench_main),
