@@ -106,12 +106,11 @@ def dataset_spec(config: GenerateConfig) -> S.DatasetSpec:
         cameras = tuple(base.config.cameras)
     finally:
         env.close()
-    mani = suite.task_type == C.TASK_MANI
-    keypoints = {"keypoint_dim": C.KEYPOINT_DIM, "keypoint_names": C.KEYPOINT_NAMES} if mani else {}
+    keypoints = C.KEYPOINT_NAMES if suite.task_type == C.TASK_MANI else ()
     return S.DatasetSpec(
         suite=suite.name, robot=suite.robot, fps=suite.fps, cameras=cameras, image_size=config.image_size,
         state_dim=C.STATE_DIM, action_dim=C.ACTION_DIM, native_action_dim=suite.native_action_dim,
-        sim_state_dim=n_state, action_names=C.ACTION_NAMES, **keypoints,
+        sim_state_dim=n_state, action_names=C.ACTION_NAMES, keypoint_names=keypoints,
     )  # fmt: skip
 
 
@@ -153,7 +152,7 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
             S.COT: step.cot,
             S.INSTRUCTION: obs[C.OBS_INSTRUCTION],
         })  # fmt: skip
-        if spec.keypoint_dim:
+        if spec.keypoint_names:
             frame[S.KEYPOINTS] = base.image_keypoints()
         items = questions_for_frame(base, rng, n=config.vqa_per_frame) if config.vqa_per_frame else []
         # The questions are about the scene; the first camera (third-person) is the frame they are asked on.

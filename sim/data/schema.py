@@ -41,7 +41,7 @@ ACTION_EXECUTED = "action.executed"  # float32 (11,), what was executed (DART-pe
 ACTION_NATIVE = "action.native"  # float32 (native_dim,), the expert's action in its own space
 TASK_TYPE = "task_type"  # string, "navi" or "mani"
 COT = "language.cot"  # string, the expert's chain of thought at this frame
-KEYPOINTS = "annotation.keypoints"  # float32 (KEYPOINT_DIM,), manipulation only: contracts.KEYPOINT_NAMES
+KEYPOINTS = "annotation.keypoints"  # float32 (len(keypoint_names),), manipulation: contracts.KEYPOINT_NAMES
 TIMESTAMP = "timestamp"  # float32 [s], frame_index / fps
 FRAME_INDEX = "frame_index"  # int64, within the episode
 EPISODE_INDEX = "episode_index"  # int64
@@ -71,10 +71,9 @@ class DatasetSpec:
     action_dim: int
     native_action_dim: int
     sim_state_dim: int
-    keypoint_dim: int = 0  # length of the KEYPOINTS feature; 0: the dataset has none (navigation)
     action_names: tuple[str, ...] = field(default=())
     state_names: tuple[str, ...] = field(default=())
-    keypoint_names: tuple[str, ...] = field(default=())
+    keypoint_names: tuple[str, ...] = field(default=())  # the KEYPOINTS feature's dims; none: no such feature
 
     def features(self) -> dict[str, dict]:
         """LeRobot's `features` of info.json: key -> {"dtype", "shape", "names"}."""
@@ -98,11 +97,11 @@ class DatasetSpec:
         }
         feats[ACTION_EXECUTED] = {**feats[ACTION]}
         feats[ACTION_NATIVE] = {"dtype": "float32", "shape": [self.native_action_dim], "names": None}
-        if self.keypoint_dim:
+        if self.keypoint_names:
             feats[KEYPOINTS] = {
                 "dtype": "float32",
-                "shape": [self.keypoint_dim],
-                "names": list(self.keypoint_names) or None,
+                "shape": [len(self.keypoint_names)],
+                "names": list(self.keypoint_names),
             }
         feats[TASK_TYPE] = {"dtype": "string", "shape": [1], "names": None}
         feats[COT] = {"dtype": "string", "shape": [1], "names": None}
@@ -114,7 +113,7 @@ class DatasetSpec:
 
     def frame_keys(self) -> tuple[str, ...]:
         """Keys a frame dict handed to the writer must have (the writer adds the index columns)."""
-        keypoints = (KEYPOINTS,) if self.keypoint_dim else ()
+        keypoints = (KEYPOINTS,) if self.keypoint_names else ()
         return (*(IMAGE_PREFIX + c for c in self.cameras), STATE, SIM_STATE, ACTION, ACTION_EXECUTED,
                 ACTION_NATIVE, *keypoints, TASK_TYPE, COT, INSTRUCTION)  # fmt: skip
 

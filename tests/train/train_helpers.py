@@ -33,7 +33,7 @@ def write_dataset(
     VQA rows on every other frame. `empty_cot_every` > 0 blanks the chain of thought of every n-th frame;
     `keypoints` adds random image keypoints to every frame. Returns the frames written, one list per
     episode."""
-    spec = dataclasses.replace(TINY_SPEC, keypoint_dim=C.KEYPOINT_DIM) if keypoints else TINY_SPEC
+    spec = dataclasses.replace(TINY_SPEC, keypoint_names=C.KEYPOINT_NAMES) if keypoints else TINY_SPEC
     writer = DatasetWriter(root, spec)
     written = []
     for i, length in enumerate(lengths):
