@@ -5,10 +5,13 @@
   weighted per dim by the sample's task (its own dims 1, STOP `stop_weight`, the other task's padding dims
   `other_dims_weight`) and by the chunk mask; L_text the next-token cross-entropy over the
   `<text>...</text>` span of embodied samples; L_vlm over the answers of VQA samples, which carry no action
-  loss. L_keypoints is the MSE of a small MLP on the last prompt state (`<action>`) against the sample's
-  image keypoints (where its source, target and tool centre are in the third-person image): a direct signal
-  to find the objects, which the action loss gives only through the few approach steps of an episode. A
-  term with nothing to supervise in a batch is absent (0, never NaN).
+  loss. L_keypoints supervises where the sample's image keypoints are (its source, target and tool centre
+  in the first camera's image): a linear map of the language model's last hidden state at each image token
+  of that image gives one logit per keypoint, and the softmax over the image's cells is pulled toward a
+  Gaussian around the true position (KL divergence, sigma half a cell). It is a direct signal to find the
+  objects, which the action loss gives only through the few approach steps of an episode, and it lands on
+  the very states the action head cross-attends to. The keypoint estimate is the softmax's expected cell
+  centre. A term with nothing to supervise in a batch is absent (0, never NaN).
 - `sample_actions(obs) -> (T, A)`: the backbone runs once on the prompt ending in `<action>`, the head
   integrates N Euler steps on its cached context. Noise comes from `seed`, so a call is reproducible.
 - `generate(obs) -> (text, actions)`: greedy decoding with the KV cache after `<text>` until `</text>`,
@@ -56,8 +59,7 @@ class OneVLA(nn.Module):
         self.cnn = CNNTower(v.cnn_channels, hidden, v.patch_size, v.cnn_position) if cnn else None
         self.head = FlowMatchingActionHead(config.head, cond_dim=hidden)
         k = config.keypoint_dim
-        self.keypoint_head = (nn.Sequential(nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, k))
-                              if k else None)  # fmt: skip
+        self.keypoint_head = nn.Linear(hidden, k // 2) if k else None  # one logit per keypoint per cell
         tok = self.processor.tokenizer
         self._text_start, self._text_end, self._action_start = tok.convert_tokens_to_ids(
             [TEXT_START, TEXT_END, ACTION_START]
@@ -157,10 +159,13 @@ class OneVLA(nn.Module):
         has_keypoints = batch[B.HAS_KEYPOINTS]
         if self.keypoint_head is not None and cfg.lambda_keypoints > 0 and has_keypoints.any():
             idx = has_keypoints.nonzero().squeeze(1)
-            pred = self._keypoints(hidden[idx], batch[B.ATTENTION_MASK][idx])
-            term = F.mse_loss(pred.float(), batch[B.KEYPOINTS][idx])
+            log_p, centres = self._keypoint_maps(hidden[idx], batch[B.INPUT_IDS][idx])  # (n, cells, K/2)
+            target = keypoint_target(batch[B.KEYPOINTS][idx], centres)
+            term = (target * (target.clamp_min(1e-12).log() - log_p.float())).sum(1).mean()  # KL per map
             total = total + cfg.lambda_keypoints * term
             metrics["loss/keypoints"] = float(term.detach())
+            pred = self._keypoints_from_maps(log_p.detach(), centres)
+            metrics["keypoints_mse"] = float(F.mse_loss(pred, batch[B.KEYPOINTS][idx]))
         metrics["loss"] = float(total.detach())
         return total, metrics
 
@@ -197,13 +202,26 @@ class OneVLA(nn.Module):
         samples = [obs] if isinstance(obs, Sample) else list(obs)
         batch = self._to_device(self.processor(samples))
         hidden, _ = self.encode(batch)
-        out = self._keypoints(hidden, batch[B.ATTENTION_MASK]).float().cpu().numpy()
+        out = self._keypoints_from_maps(*self._keypoint_maps(hidden, batch[B.INPUT_IDS])).cpu().numpy()
         return out[0] if isinstance(obs, Sample) else out
 
-    def _keypoints(self, hidden: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
-        """(B, K) from each sequence's last real position (`<action>`), which attends to the whole prompt."""
-        last = attention_mask.sum(1) - 1
-        return self.keypoint_head(hidden[torch.arange(hidden.shape[0], device=hidden.device), last])
+    def _keypoint_maps(self, hidden: torch.Tensor, input_ids: torch.Tensor):
+        """(log-softmax over the cells (B, cells, K/2), cell centres (cells, 2) as (x, y) in [-1, 1]) from
+        the states at the image tokens of each sequence's first camera image. Keypoint samples show no
+        history frames before it (navigation), so its tokens are the first `cells` image tokens."""
+        side = self.config.vision.image_size // self.config.vision.cell
+        is_image = input_ids == self.vlm.config.image_token_id
+        first = is_image & (is_image.cumsum(1) <= side * side)
+        states = hidden[first].view(hidden.shape[0], side * side, -1)
+        log_p = self.keypoint_head(states).float().log_softmax(1)
+        xy = (torch.arange(side, dtype=torch.float32, device=hidden.device) + 0.5) / side * 2 - 1
+        y, x = torch.meshgrid(xy, xy, indexing="ij")  # row-major, as the image tokens
+        return log_p, torch.stack([x.reshape(-1), y.reshape(-1)], 1)
+
+    @staticmethod
+    def _keypoints_from_maps(log_p: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+        """(B, K) in image units, (x, y) per keypoint: each map's expected cell centre."""
+        return torch.einsum("bck,cd->bkd", log_p.exp(), centres).flatten(1)
 
     @torch.inference_mode()
     def sample_actions(self, obs: Sample | list[Sample], seed: int | None = None, num_steps=None):
@@ -292,6 +310,17 @@ class OneVLA(nn.Module):
         model = cls(config, processor, qwen_cfg=qwen_cfg)
         load_model(model, str(directory / weights), device=str(device))
         return model.to(device).eval()
+
+
+def keypoint_target(keypoints: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """(B, K) keypoints, (cells, 2) centres -> (B, cells, K/2): per keypoint a Gaussian over the cell
+    centres around it (sigma half a cell), normalised to sum 1; a keypoint outside the image counts at
+    the nearest edge."""
+    side = round(centres.shape[0] ** 0.5)
+    xy = keypoints.float().view(keypoints.shape[0], 1, -1, 2).clamp(-1, 1)  # (B, 1, K/2, 2)
+    d2 = ((xy - centres[None, :, None, :]) ** 2).sum(-1)  # (B, cells, K/2)
+    sigma = 1.0 / side  # half a cell of the (-1, 1) side
+    return (-d2 / (2 * sigma**2)).softmax(1)
 
 
 def parameter_table(model: OneVLA) -> dict[str, int]:

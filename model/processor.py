@@ -63,7 +63,7 @@ class Sample:
     answer: str | None = None  # VQA: the answer to supervise
     actions: np.ndarray | None = None  # float32 (T, A) unnormalised chunk target
     chunk_mask: np.ndarray | None = None  # float32 (T,): 0 for steps padded past the episode's end
-    keypoints: np.ndarray | None = None  # float32 (K,): image keypoints to regress (training only)
+    keypoints: np.ndarray | None = None  # float32 (K,): (x, y)s in the first camera's image (training only)
 
     def blanked(self) -> "Sample":
         """The same sample with every image (and history frame) zeroed: what a blind policy sees, and how
@@ -238,6 +238,11 @@ class OneVLAProcessor:
             kp = np.asarray(s.keypoints, np.float32)
             if kp.shape != (k,):
                 raise ConfigError(f"sample keypoints must have shape ({k},) (keypoint_dim); got {kp.shape}")
+            if s.history:
+                raise ConfigError(
+                    "a sample with keypoints must have no history frames: the keypoint maps read the "
+                    "prompt's first image, which would be a history frame"
+                )
             keypoints[i], has[i] = kp, True
         return {B.KEYPOINTS: torch.from_numpy(keypoints), B.HAS_KEYPOINTS: torch.from_numpy(has)}
 

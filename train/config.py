@@ -50,7 +50,7 @@ class TrainConfig:
     ema_decay: float | None = None  # EMA of the weights, saved beside the raw ones (0: off)
     noise_draws: int | None = None  # flow-noise draws per sample per step
     state_dropout: float = 0.0  # per-sample probability the head's state token is blanked in training
-    lambda_keypoints: float | None = None  # weight of the auxiliary image-keypoint regression (0: off)
+    lambda_keypoints: float | None = None  # weight of the auxiliary image-keypoint maps (0: off)
     nav_share: float = 0.6  # navigation's share of embodied samples when both tasks train (6:4)
     vqa_share: float = 0.1  # VQA's share of all samples in every stage (0: none)
     cot_prob: float = 0.5  # stage 3: probability an embodied sample carries its chain of thought
@@ -120,15 +120,15 @@ class TrainConfig:
 # 4 noise draws, 100 warm-up steps, EMA, grad clip 1); the backbone trains at a lower rate than the head
 # (at the head's rate the random-init language model's features move faster than the head can follow).
 # paper: the OneVLA paper's fine-tuning rates for a pretrained backbone. lambda_keypoints: tiny/small learn
-# to find objects from a direct signal (the keypoints spread with a std of about 0.3, so a weight of 10 is
-# that of unit-variance targets); the paper preset trains as the paper does, without it.
+# to find objects from a direct signal (a KL divergence per keypoint map, a few nats at init, so weight 1
+# puts it beside the action loss); the paper preset trains as the paper does, without it.
 TRAIN_PRESETS: dict[str, dict] = {
     "tiny": dict(steps=3000, batch_size=32, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
                  lr_head=1e-3, warmup_steps=100, ema_decay=0.999, noise_draws=4, val_every=500,
-                 save_every=500, lambda_keypoints=10.0),
+                 save_every=500, lambda_keypoints=1.0),
     "small": dict(steps=10000, batch_size=64, lr_language_model=3e-4, lr_merger=6e-4, lr_vision=6e-4,
                   lr_head=6e-4, warmup_steps=300, ema_decay=0.999, noise_draws=4, val_every=1000,
-                  save_every=1000, lambda_keypoints=10.0),
+                  save_every=1000, lambda_keypoints=1.0),
     "paper": dict(steps=30000, batch_size=256, lr_language_model=4e-5, lr_merger=1e-5, lr_vision=1e-5,
                   lr_head=1e-4, warmup_steps=1000, ema_decay=0.9999, noise_draws=4, val_every=2000,
                   save_every=2000, lambda_keypoints=0.0),

@@ -176,7 +176,7 @@ class TrainData:
         augment_px: shift every image (history frames too) by its own random integer offset (dy, dx) in
         [-augment_px, augment_px] [px] drawn from `rng`, padding by edge replication and cropping back to
         the stored size (DESIGN.md 3.6a's +-4 px random shift); 0 draws nothing and returns stored pixels.
-        Embodied samples of datasets with image keypoints carry them (when the model sees their camera),
+        Embodied samples of datasets with image keypoints carry them (when their camera is the model's first),
         moved with their image's shift."""
         n = self.size(split, kind)
         if not 0 <= item < n:
@@ -209,7 +209,7 @@ class TrainData:
             sample.actions, sample.chunk_mask = chunk, mask.astype(np.float32)
             cot = frame.get(S.COT)
             sample.text = cot if with_text and cot else None
-            if frame.get(S.KEYPOINTS) is not None and C.KEYPOINT_CAMERA in self.config.cameras:
+            if frame.get(S.KEYPOINTS) is not None and self.config.cameras[0] == C.KEYPOINT_CAMERA:
                 sample.keypoints = np.asarray(frame[S.KEYPOINTS], np.float32)
         if augment_px:
             shifted = {cam: random_shift(img, augment_px, rng) for cam, img in sample.images.items()}

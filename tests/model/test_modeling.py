@@ -12,7 +12,7 @@ from model_helpers import image, make_processor, mani_sample, nav_sample, tiny_c
 
 from onevla.errors import ConfigError
 from onevla.model import batch as B
-from onevla.model.modeling import OneVLA, parameter_table
+from onevla.model.modeling import OneVLA, keypoint_target, parameter_table
 from onevla.model.processor import Sample
 
 GOLDEN = Path(__file__).parent / "golden" / "tiny_forward.json"
@@ -150,6 +150,23 @@ def test_keypoints_are_supervised_with_their_weight_on_action_samples_only():
     assert "loss/keypoints" not in model.compute_loss(model.processor(samples[1:]))[1]
     with pytest.raises(ConfigError, match="keypoints must have shape"):
         model.processor([dataclasses.replace(samples[0], keypoints=np.zeros(4, np.float32))])
+    with pytest.raises(ConfigError, match="no history frames"):  # the maps read the prompt's first image
+        model.processor([dataclasses.replace(samples[0], history=[image(7, 48)])])
+
+
+def test_keypoint_target_is_a_map_centred_on_the_keypoint_over_the_image_cells():
+    side = 7
+    xy = (torch.arange(side) + 0.5) / side * 2 - 1
+    y, x = torch.meshgrid(xy, xy, indexing="ij")
+    centres = torch.stack([x.reshape(-1), y.reshape(-1)], 1)  # row-major, as the image tokens
+    keypoints = torch.tensor([[xy[2], xy[5], 0.1, -0.33, 3.0, -3.0]])  # on a centre, between, outside
+    target = keypoint_target(keypoints, centres)  # (1, 49, 3)
+    torch.testing.assert_close(target.sum(1), torch.ones(1, 3))
+    assert int(target[0, :, 0].argmax()) == 5 * side + 2  # row y = 5, column x = 2
+    expected = OneVLA._keypoints_from_maps(target.log(), centres).view(3, 2)
+    assert torch.allclose(expected[0], keypoints[0, :2], atol=1e-3)  # a keypoint on a cell centre
+    assert torch.allclose(expected[1], keypoints[0, 2:4], atol=0.25 / side)  # within an eighth of a cell
+    assert int(target[0, :, 2].argmax()) == side - 1  # outside the image: at the nearest corner cell
 
 
 def test_task_masks_weight_own_dims_stop_and_padding_dims():
