@@ -9,7 +9,7 @@ workspace centre, nothing moved yet):
   centre, by least squares pooled over x and y. The expert's first action gives a of about 28 mm (its step
   toward the source) and b of about 0; a model that goes for its object has a > 0, one that moves away
   from the target b < 0.
-- where the checkpoint has a keypoint head, the RMS error of its keypoints against the env's
+- where the checkpoint has a keypoint head, the RMS error of its maps' estimates against the env's
   `image_keypoints()` over the episodes, per keypoint (source, target, tool centre), in pixels of the
   model's image.
 """

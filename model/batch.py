@@ -12,7 +12,7 @@ TASK_IS_NAV = "task_is_nav"  # bool (B,): navigation sample (else manipulation)
 STATE = "state"  # float32 (B, S), normalised
 ACTIONS = "actions"  # float32 (B, T, A), normalised; zeros where has_action is False
 CHUNK_MASK = "chunk_mask"  # float32 (B, T): 1 for steps inside the episode, 0 for padding past its end
-KEYPOINTS = "keypoints"  # float32 (B, K): image keypoints to regress (training); zeros where absent
+KEYPOINTS = "keypoints"  # float32 (B, K): image keypoints to supervise (training); zeros where absent
 HAS_KEYPOINTS = "has_keypoints"  # bool (B,): the sample supervises its keypoints
 
 TENSOR_KEYS = (INPUT_IDS, ATTENTION_MASK, MM_TOKEN_TYPE_IDS, PIXEL_VALUES, IMAGE_GRID_THW, LABELS, IS_VQA,

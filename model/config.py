@@ -123,8 +123,9 @@ class LossConfig:
     other_dims_weight: float = 0.01  # weight of the other task's (padding) dims: near zero, keeps them ~0
     supervise_padded_chunk: bool = True  # supervise chunk steps padded past an episode's end (DESIGN 3.5)
     noise_draws: int = 1  # flow-noise draws per sample per step (the backbone runs once for all of them)
-    # Auxiliary regression of the sample's image keypoints (where its objects and the tool centre are in the
-    # third-person image, OneVLAConfig.keypoint_dim numbers) from the language model's last prompt state.
+    # Auxiliary keypoint maps: where the sample's objects and the tool centre are in its first camera's
+    # image (OneVLAConfig.keypoint_dim numbers), supervised on the language model's states at that image's
+    # tokens (OneVLA.compute_loss).
     lambda_keypoints: float = 0.0
     # Training only: per-sample probability that the head's state token gets the mean state (0 after
     # normalisation), so the actions cannot be read off the proprioception and the instruction alone.
@@ -164,7 +165,7 @@ class OneVLAConfig:
     cameras: tuple[str, ...] = ("third_person",)  # observation images used, in this order
     max_history_frames: int = 8  # navigation: earlier frames shown, chosen by history_indices
     use_state: bool = True  # feed the proprioceptive state to the head as a token
-    keypoint_dim: int = 6  # outputs of the keypoint head (loss.lambda_keypoints; 0: no head)
+    keypoint_dim: int = 6  # (x, y) per keypoint: one map each (loss.lambda_keypoints; 0: no keypoint head)
     max_new_text_tokens: int = 96  # generate(): text tokens before </text> is forced
     system_prompt: str = ""  # optional system turn before the user's (empty: none)
 

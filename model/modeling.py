@@ -195,8 +195,9 @@ class OneVLA(nn.Module):
 
     @torch.inference_mode()
     def predict_keypoints(self, obs: Sample | list[Sample]) -> np.ndarray:
-        """(K,) for one observation, (B, K) for a list: the keypoint head's estimate (image units, as
-        `Sample.keypoints`) from the prompt the action pass sees. Needs a keypoint head (keypoint_dim > 0)."""
+        """(K,) for one observation, (B, K) for a list: the keypoint maps' expected cell centres (image
+        units, as `Sample.keypoints`) from the prompt the action pass sees, for manipulation observations
+        (no history frames). Needs a keypoint head (keypoint_dim > 0)."""
         if self.keypoint_head is None:
             raise ConfigError("this model has no keypoint head (keypoint_dim = 0)")
         samples = [obs] if isinstance(obs, Sample) else list(obs)
