@@ -208,8 +208,8 @@ class OneVLA(nn.Module):
 
     def _keypoint_maps(self, hidden: torch.Tensor, input_ids: torch.Tensor):
         """(log-softmax over the cells (B, cells, K/2), cell centres (cells, 2) as (x, y) in [-1, 1]) from
-        the states at the image tokens of each sequence's first camera image. Keypoint samples show no
-        history frames before it (navigation), so its tokens are the first `cells` image tokens."""
+        the states at the image tokens of each sequence's first camera image: the first `cells` image
+        tokens, since samples with keypoints have no history frames (the processor refuses them)."""
         side = self.config.vision.image_size // self.config.vision.cell
         is_image = input_ids == self.vlm.config.image_token_id
         first = is_image & (is_image.cumsum(1) <= side * side)

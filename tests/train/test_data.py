@@ -206,6 +206,11 @@ def test_keypoints_ride_with_embodied_samples_and_move_with_their_image(tmp_path
         np.testing.assert_allclose(shifted.keypoints.reshape(-1, 2), want, atol=1e-6)
     assert with_keypoints.sample("train", "vqa", 0, rng).keypoints is None  # VQA supervises no keypoints
     assert data.sample("train", "mani", 0, rng).keypoints is None  # a dataset without them
+    wrist_first = tiny_config(cameras=(C.CAM_WRIST, C.CAM_THIRD_PERSON))  # the maps read the first camera
+    assert (
+        TrainData([tmp_path], wrist_first, val_episodes=0.3, seed=0).sample("train", "mani", 0, rng).keypoints
+        is None
+    )
 
 
 # --- order --------------------------------------------------------------------------------------------------
