@@ -39,7 +39,7 @@ from onevla.model.backbone import build_vlm
 from onevla.model.config import LossConfig, OneVLAConfig, config_from_dict, config_to_dict
 from onevla.model.processor import OneVLAProcessor, Sample
 from onevla.model.tokenizer import ACTION_START, TEXT_END, TEXT_START
-from onevla.model.vision import MERGE, CNNTower
+from onevla.model.vision import MERGE, CNNTower, cell_centres
 
 CONFIG_FILE = "config.json"
 QWEN_CONFIG_FILE = "qwen2_5_vl_config.json"  # the backbone's architecture, to rebuild it without weights
@@ -215,9 +215,7 @@ class OneVLA(nn.Module):
         first = is_image & (is_image.cumsum(1) <= side * side)
         states = hidden[first].view(hidden.shape[0], side * side, -1)
         log_p = self.keypoint_head(states).float().log_softmax(1)
-        xy = (torch.arange(side, dtype=torch.float32, device=hidden.device) + 0.5) / side * 2 - 1
-        y, x = torch.meshgrid(xy, xy, indexing="ij")  # row-major, as the image tokens
-        return log_p, torch.stack([x.reshape(-1), y.reshape(-1)], 1)
+        return log_p, cell_centres(side, side).to(hidden.device)
 
     @staticmethod
     def _keypoints_from_maps(log_p: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:

@@ -20,6 +20,15 @@ MERGE = 2  # Qwen2.5-VL merges 2x2 patches into one visual token
 POSITION_FREQUENCIES = 4  # octaves of the CNN position code: periods of 2 down to 0.25 on a side of (-1, 1)
 
 
+def cell_centres(h: int, w: int) -> torch.Tensor:
+    """(h * w, 2) centres (x, y) of an h x w grid of cells in normalised image coordinates (-1, 1), x
+    rightward, y downward, row-major as the merged image tokens."""
+    ys = (torch.arange(h, dtype=torch.float32) + 0.5) / h * 2 - 1
+    xs = (torch.arange(w, dtype=torch.float32) + 0.5) / w * 2 - 1
+    y, x = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([x.reshape(-1), y.reshape(-1)], dim=1)
+
+
 def unpatchify(pixel_values: torch.Tensor, grid_thw: torch.Tensor, patch: int, channels: int = 3):
     """Qwen's flattened patches back to images: a list of (C, H, W), one per row of `grid_thw`.
 
@@ -69,11 +78,9 @@ class CNNTower(nn.Module):
     def position_code(self, h: int, w: int) -> torch.Tensor:
         """Fourier features (h * w, 4F) of the cell centres of an h x w grid, row-major: sin and cos of
         pi 2^k x and pi 2^k y, k < F, with x and y in (-1, 1)."""
-        ys = (torch.arange(h, dtype=torch.float32) + 0.5) / h * 2 - 1
-        xs = (torch.arange(w, dtype=torch.float32) + 0.5) / w * 2 - 1
-        y, x = torch.meshgrid(ys, xs, indexing="ij")
+        xy = cell_centres(h, w)
         freqs = torch.pi * 2.0 ** torch.arange(POSITION_FREQUENCIES, dtype=torch.float32)
-        angles = torch.cat([x.reshape(-1, 1) * freqs, y.reshape(-1, 1) * freqs], dim=1)  # (h*w, 2F)
+        angles = torch.cat([xy[:, :1] * freqs, xy[:, 1:] * freqs], dim=1)  # (h*w, 2F)
         return torch.cat([angles.sin(), angles.cos()], dim=1)
 
     def forward(self, pixel_values: torch.Tensor, grid_thw: torch.Tensor) -> list[torch.Tensor]:

@@ -14,6 +14,7 @@ from onevla.errors import ConfigError
 from onevla.model import batch as B
 from onevla.model.modeling import OneVLA, keypoint_target, parameter_table
 from onevla.model.processor import Sample
+from onevla.model.vision import cell_centres
 
 GOLDEN = Path(__file__).parent / "golden" / "tiny_forward.json"
 COT = "Subtask: grasp the carrot. Next: close the gripper on it."
@@ -157,8 +158,7 @@ def test_keypoints_are_supervised_with_their_weight_on_action_samples_only():
 def test_keypoint_target_is_a_map_centred_on_the_keypoint_over_the_image_cells():
     side = 7
     xy = (torch.arange(side) + 0.5) / side * 2 - 1
-    y, x = torch.meshgrid(xy, xy, indexing="ij")
-    centres = torch.stack([x.reshape(-1), y.reshape(-1)], 1)  # row-major, as the image tokens
+    centres = cell_centres(side, side)  # row-major, as the image tokens
     keypoints = torch.tensor([[xy[2], xy[5], 0.1, -0.33, 3.0, -3.0]])  # on a centre, between, outside
     target = keypoint_target(keypoints, centres)  # (1, 49, 3)
     torch.testing.assert_close(target.sum(1), torch.ones(1, 3))
