@@ -25,11 +25,12 @@ class DemoConfig:
     out: str = "runs/demo"  # everything goes under here: data/, train/, eval/, demo.json
     episodes: int = 100  # recording attempts per task (expert failures are not written)
     randomization: str = "low"  # training-split randomisation of the recorded scenes (none | low | full)
-    steps: int = 850  # training steps of the tiny preset (batch 32): about 12.5 min on 2 cores
+    steps: int = 500  # training steps of the tiny preset (batch 32): about 11.5 min on the slower 2 cores
     eval_episodes: int = 24  # benchmark episodes per task for the trained checkpoint
     baseline_episodes: int = 8  # per task for the blind, expert and random rows
     state_dropout: float = 0.0  # training: per-sample probability the state token is blanked
     execute: int = 2  # actions executed from each predicted chunk of 5
+    denoise_steps: int = 5  # evaluation: Euler steps of the flow-matching head per chunk (the model's: 10)
     max_steps: int = 120  # evaluation episode cap (the OneVLA release's 120; fewer only for a quick look)
     workers: int = 2  # processes for recording and for evaluation
     seed: int = 0  # recording seeds start here; the training seed
@@ -41,6 +42,7 @@ class DemoConfig:
             "eval_episodes",
             "baseline_episodes",
             "execute",
+            "denoise_steps",
             "max_steps",
             "workers",
         ):
@@ -80,9 +82,10 @@ def demo(config: DemoConfig) -> dict:
 
     t0 = time.perf_counter()
     policies = (f"checkpoint:{run}", f"blind:{run}", "expert", "random")
+    acting = PolicyConfig(execute=config.execute, num_steps=config.denoise_steps)
     summary = evaluate(EvalConfig(policy=policies, suite="bridge", split="benchmark",
                                   episodes=config.eval_episodes, baseline_episodes=config.baseline_episodes,
-                                  workers=config.workers, checkpoint=PolicyConfig(execute=config.execute),
+                                  workers=config.workers, checkpoint=acting,
                                   max_steps=config.max_steps,
                                   out=str(out / "eval")))  # fmt: skip
     times["eval_s"] = time.perf_counter() - t0
