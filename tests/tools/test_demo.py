@@ -2,6 +2,9 @@
 
 import json
 
+import pytest
+
+from onevla.errors import ConfigError
 from onevla.tools.demo import DemoConfig, demo
 
 
@@ -19,3 +22,9 @@ def test_reduced_demo_records_trains_evaluates_and_resumes(tmp_path, capsys):
     demo(config)  # everything is done: nothing is recorded, trained or rolled out again
     out = capsys.readouterr().out
     assert "[1/" not in out  # no episode ran
+
+
+def test_demo_config_refuses_counts_that_are_not_positive():
+    for name in ("steps", "denoise_steps", "execute", "workers"):
+        with pytest.raises(ConfigError, match=f"{name} must be positive"):
+            DemoConfig(**{name: 0})
