@@ -8,7 +8,8 @@
 and print the table. Each phase is resumable: rerunning the command skips what is done (a recorded
 dataset, a finished training run, finished episodes). Phase wall times go to `OUT/demo.json`.
 
-The defaults fit about 20 minutes on 2 CPU cores; the flags scale every phase up.
+The defaults fit 20 minutes on 2 CPU cores (15-18 measured, phases 1.5-2.9 / 9.5-10.5 / 4.0-4.7); the flags
+scale every phase up.
 """
 
 import dataclasses
@@ -25,7 +26,7 @@ class DemoConfig:
     out: str = "runs/demo"  # everything goes under here: data/, train/, eval/, demo.json
     episodes: int = 100  # recording attempts per task (expert failures are not written)
     randomization: str = "low"  # training-split randomisation of the recorded scenes (none | low | full)
-    steps: int = 500  # training steps of the tiny preset (batch 32): about 11.5 min on the slower 2 cores
+    steps: int = 500  # training steps of the tiny preset (batch 32): 9.5-10.5 min on 2 cores
     eval_episodes: int = 24  # benchmark episodes per task for the trained checkpoint
     baseline_episodes: int = 8  # per task for the blind, expert and random rows
     state_dropout: float = 0.0  # training: per-sample probability the state token is blanked
