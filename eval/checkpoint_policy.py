@@ -15,6 +15,7 @@ env observation and the simulator (issue 6, DESIGN.md 3.1 and 3.6), so eval and 
 """
 
 import dataclasses
+import hashlib
 import json
 import re
 import warnings
@@ -186,6 +187,9 @@ class CheckpointPolicy:
                     stacklevel=2,
                 )
         torch.set_num_threads(config.threads)
+        self._checkpoint = describe_checkpoint(self.model_dir)
+        with (self.model_dir / self.weights).open("rb") as f:  # hashing 7 GB (the paper preset) takes ~10 s
+            self._weights_digest = hashlib.file_digest(f, "sha256").hexdigest()[:16]
         self.model = OneVLA.from_pretrained(self.model_dir, config.device, weights=self.weights).eval()
         self.horizon = self.model.config.head.horizon
         if config.execute > self.horizon:
@@ -271,11 +275,14 @@ class CheckpointPolicy:
 
     # --- records ------------------------------------------------------------------------------------------
     def info(self) -> dict:
-        """JSON-able: checkpoint directory and step, weights file, normaliser fingerprint, policy config."""
+        """JSON-able: checkpoint directory and step, weights file and its fingerprint, normaliser
+        fingerprint, policy config. The fingerprint tells a run replaced at the same path from the one
+        that was loaded (read at load time: later changes on disk do not change this policy)."""
         return {
             "policy": self.name,
-            **describe_checkpoint(self.model_dir),
+            **self._checkpoint,
             "weights": self.weights,
+            "weights_sha256": self._weights_digest,
             "horizon": self.horizon,
             "config": dataclasses.asdict(self.config),
         }

@@ -8,11 +8,13 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from onevla.errors import ConfigError
-from onevla.eval.checkpoint_policy import PolicyConfig, describe_checkpoint
+from onevla import outdir
+from onevla.errors import ConfigError, EvalError
+from onevla.eval.checkpoint_policy import PolicyConfig
 from onevla.eval.parallel import Item, Setup, run_items
-from onevla.eval.policies import CHECKPOINT_FORMS, POLICIES, is_valid_policy
+from onevla.eval.policies import CHECKPOINT_FORMS, POLICIES, is_valid_policy, load_policies, policy_identity
 from onevla.eval.report import EpisodeLog, summarize, write_summary
+from onevla.processes import stop_on_sigterm
 from onevla.sim import contracts as C
 from onevla.sim.layouts import N_BENCHMARK
 from onevla.sim.suites import get_suite
@@ -57,6 +59,7 @@ class EvalConfig:
             )
         if self.workers <= 0:
             raise ConfigError(f"workers must be positive; got {self.workers}")
+        outdir.check_kind(self.out, "eval directory")
         suite = get_suite(self.suite)
         if self.split is None:  # resolved here, so config.json records the split and cap actually used
             object.__setattr__(self, "split", suite.eval_split)
@@ -119,6 +122,22 @@ def _check_same_settings(path: Path, config: EvalConfig) -> None:
             )
 
 
+def _check_same_policies(log: EpisodeLog, identities: dict[str, dict], out: Path) -> None:
+    """Refuse a rerun whose policy (a checkpoint replaced at the same path, other --checkpoint.* settings)
+    differs from the one that ran the directory's finished episodes of the same name."""
+    for r in log.finished().values():
+        now = identities.get(r["policy"])
+        before = r.get("policy_identity", {"policy": r["policy"]})  # built-ins before identities were kept
+        if now is None or before == now:
+            continue
+        differ = sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))
+        was = ", ".join(f"{k}: {before.get(k)!r} -> {now.get(k)!r}" for k in differ)
+        raise ConfigError(
+            f"{out} holds episodes of {r['policy']} made by another policy ({was}); give another --out, or "
+            "the same checkpoint and --checkpoint.* settings to resume"
+        )
+
+
 def _progress(total: int):
     """A callback printing one line per finished episode (count, policy, task, seed, outcome)."""
     count = 0
@@ -132,15 +151,39 @@ def _progress(total: int):
     return report
 
 
+def _crash_error(crashed: list[dict], out: Path) -> EvalError:
+    first = crashed[0]
+    last_line = first["traceback"].strip().splitlines()[-1]
+    return EvalError(
+        f"{len(crashed)} episode(s) crashed and were not counted, e.g. {first['policy']} on "
+        f"{first['env_id']} seed {first['seed']}: {last_line} (tracebacks in {out / 'episodes.jsonl'}); "
+        "the finished episodes are kept: fix the cause and rerun the same command to retry the crashed ones"
+    )
+
+
 def evaluate(config: EvalConfig) -> dict:
-    """Run each (policy, task, seed) episode not yet in `out/episodes.jsonl`; write and return the summary."""
+    """Run each (policy, task, seed) episode not yet finished in `out/episodes.jsonl`; write and return the
+    summary. One evaluation at a time writes a directory (a second is refused, naming the first); SIGTERM
+    stops it like Ctrl-C, keeping the finished episodes. Every policy is loaded and tried on one
+    observation here, before any episode runs, so one that cannot load or act fails the run and records
+    nothing. A crashed episode is logged (with its traceback) but never counted: the run then fails
+    without a summary, and a rerun retries it."""
     out = Path(config.out)
+    with outdir.lock(out), stop_on_sigterm():
+        return _evaluate(config, out)
+
+
+def _evaluate(config: EvalConfig, out: Path) -> dict:
     _check_same_settings(out / "config.json", config)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
-    log = EpisodeLog(out / "episodes.jsonl")
-    done = log.done()
     env_ids = config.env_ids()
+    policies = load_policies(config.policy, config.checkpoint, env_ids[0], config.env_kwargs(), config.seed)
+    identities = {name: policy_identity(p) for name, p in policies.items()}
+    log = EpisodeLog(out / "episodes.jsonl")
+    _check_same_policies(log, identities, out)
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
+    for stale in ("summary.json", "table.md"):  # rewritten at the end; a failed run leaves none
+        (out / stale).unlink(missing_ok=True)
+    done = log.finished()
     seeds = [config.seed + i for i in range(config.episodes)]
     started = time.perf_counter()
     n_baseline = config.baseline_episodes or config.episodes
@@ -150,14 +193,24 @@ def evaluate(config: EvalConfig) -> dict:
              if (name, env_id, seed) not in done]  # fmt: skip
     setup = Setup(config.suite, config.env_kwargs(), config.checkpoint, str(out))
     progress = _progress(len(items))
+    crashed: list[dict] = []
 
     def on_result(item: Item, result: dict) -> None:
-        log.append({"policy": item.policy, "env_id": item.env_id, "split": config.split, **result})
+        row = {"policy": item.policy, "env_id": item.env_id, "split": config.split,
+               "policy_identity": identities[item.policy], **result}  # fmt: skip
+        log.append(row)
+        if result[C.INFO_FAILURE_REASON] == C.FAIL_CRASHED:
+            crashed.append(row)
         progress(item, result)
 
-    run_items(items, config.workers, setup, on_result)
-    wanted = {(name, env_id, seed) for name, ss in policy_seeds.items() for env_id in env_ids for seed in ss}
-    results = [r for r in log.results if EpisodeLog.key(r) in wanted]
+    if config.workers > 1 and len(items) > 1:
+        policies = {}  # the workers load their own; the parent's copies would only hold memory
+    run_items(items, config.workers, setup, on_result, policies)
+    if crashed:
+        raise _crash_error(crashed, out)
+    finished = log.finished()
+    wanted = [(name, env_id, seed) for name, ss in policy_seeds.items() for env_id in env_ids for seed in ss]
+    results = [finished[key] for key in wanted]
     for name in config.policy:
         for env_id in env_ids:
             rs = [r for r in results if r["policy"] == name and r["env_id"] == env_id]
@@ -169,9 +222,7 @@ def evaluate(config: EvalConfig) -> dict:
         "randomization": config.randomization if config.split == "train" else "none",
         "max_steps": config.max_steps,
         "seeds": seeds,
-        "checkpoints": {
-            name: describe_checkpoint(name.partition(":")[2]) for name in config.policy if ":" in name
-        },
+        "checkpoints": {name: identity for name, identity in identities.items() if ":" in name},
         "code_revision": code_revision(),
         "wall_time_s": round(time.perf_counter() - started, 1),
     }

@@ -3,21 +3,23 @@
 An episode depends only on its item (the env's reset(seed) fixes the scene, the policies seed their noise
 per episode seed and step), so results do not depend on K or on which worker ran what; the report sorts
 nothing by completion order. Workers are spawned (fork was seen to hang with MuJoCo's GL here) with one
-torch thread each, and keep their envs and policies (a checkpoint loads once per worker). An exception in
-an episode fails only that episode, with reason "crashed" and the traceback in its result. A worker that
-dies outright (a segfault) breaks the pool without saying which episode it held: the first episode reported
-lost is failed as "crashed" and the others rerun in a new pool (each round fails one, so it ends).
+torch thread each, keep their envs and policies (a checkpoint loads once per worker), and die with the
+parent (`onevla.processes`). An exception in an episode fails only that episode, with reason "crashed" and
+the traceback in its result (the evaluator counts no crashed episode: it reports them as an error of the
+run). A worker that dies outright (a segfault) breaks the pool without saying which episode it held: the
+first episode reported lost is failed as "crashed" and the others rerun in a new pool (each round fails
+one, so it ends).
 """
 
 import os
 import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
+from onevla.processes import process_pool
 from onevla.sim import contracts as C
 
 
@@ -42,9 +44,10 @@ class Setup:
 _state: dict = {}  # per process: "setup", "envs" {env_id: env}, "policies" {name: policy}
 
 
-def _init(setup: Setup) -> None:
+def _init(setup: Setup, policies: dict | None = None) -> None:
+    """Per process: the setup, and no envs yet; `policies` ({name: policy}) are ones already loaded."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _state.update(setup=setup, envs={}, policies={})
+    _state.update(setup=setup, envs={}, policies=dict(policies or {}))
 
 
 def crashed_result(item: Item, suite_name: str, error: str) -> dict:
@@ -116,10 +119,12 @@ def close() -> None:
     _state.clear()
 
 
-def run_items(items: list[Item], workers: int, setup: Setup, on_result: Callable[[Item, dict], None]) -> None:
-    """Run every item, calling `on_result(item, result)` in this process as each finishes."""
+def run_items(items: list[Item], workers: int, setup: Setup, on_result: Callable[[Item, dict], None],
+              policies: dict | None = None) -> None:  # fmt: skip
+    """Run every item, calling `on_result(item, result)` in this process as each finishes. `policies`
+    ({name: policy}, loaded in this process) serve the episodes run here, without loading them again."""
     if workers <= 1 or len(items) <= 1:
-        _init(setup)
+        _init(setup, policies)
         try:
             for item in items:
                 on_result(*run_item(item))
@@ -128,8 +133,7 @@ def run_items(items: list[Item], workers: int, setup: Setup, on_result: Callable
         return
     pending = list(items)
     while pending:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init,
-                                 initargs=(setup,)) as pool:  # fmt: skip
+        with process_pool(workers, _init, (setup,)) as pool:
             futures = {pool.submit(run_item, item): item for item in pending}
             pending = []
             broken = False

@@ -11,7 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
-from onevla.errors import ConfigError
+from onevla.errors import ConfigError, EvalError, OneVLAError
 from onevla.sim import contracts as C
 from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
 from onevla.sim.suites import SUITES, suite_of
@@ -99,3 +99,49 @@ def make_policy(name: str, policy_config=None) -> Policy:
             "(RUN: a run directory or a model directory; STEP: a step number or step-XXXXXXX)"
         )
     return POLICIES[name]()
+
+
+def policy_identity(policy: Policy) -> dict:
+    """What decides a policy's actions, JSON-able: its name for a built-in; for a checkpoint its directory,
+    step, weights file and fingerprint, normaliser fingerprint and policy settings (`CheckpointPolicy.info`)
+    but the torch thread count, which changes no result. Episodes made by another identity are not the
+    same policy's, whatever its name."""
+    info = getattr(policy, "info", None)
+    if info is None:
+        return {"policy": policy.name}
+    identity = info()
+    identity["config"] = {k: v for k, v in identity["config"].items() if k != "threads"}
+    return identity
+
+
+def load_policies(names, policy_config, env_id: str, env_kwargs: dict, seed: int) -> dict[str, Policy]:
+    """{name: policy} for `names`, each made and asked for one action on the first observation of
+    `env_id` at `seed`, so that a policy which cannot load (a missing run, damaged weights, an invalid
+    option) or cannot act on this suite's observations fails here, naming the cause, before any episode
+    runs. A project error passes through as it is; anything else becomes an EvalError naming the policy."""
+    import gymnasium as gym
+
+    import onevla.sim.registration  # noqa: F401 (registers the env ids)
+
+    policies: dict[str, Policy] = {}
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        for name in names:
+            try:
+                policy = policies[name] = make_policy(name, policy_config)
+                obs, _ = env.reset(seed=seed)
+                policy.reset(env.unwrapped, seed)
+                action = np.asarray(policy.act(obs))
+            except OneVLAError:
+                raise
+            except Exception as exc:
+                raise EvalError(f"policy {name} cannot load or act on {env_id} (seed {seed}): "
+                                f"{type(exc).__name__}: {exc}") from exc  # fmt: skip
+            if action.shape != (C.ACTION_DIM,):
+                raise EvalError(
+                    f"policy {name} returned an action of shape {action.shape} on {env_id}; the unified "
+                    f"action has shape ({C.ACTION_DIM},)"
+                )
+    finally:
+        env.close()
+    return policies

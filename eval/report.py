@@ -1,9 +1,10 @@
 """The evaluation report: per-episode JSON lines, a summary JSON and Markdown tables (DESIGN.md 3.8).
 
 Layout of an eval directory:
-- `episodes.jsonl`: one line per finished episode, appended and flushed as it finishes, keyed by
-  (policy, env_id, seed). A rerun reads it and skips finished episodes; a line cut short by a kill is
-  ignored (and rewritten when its episode reruns).
+- `episodes.jsonl`: one line per episode, appended and flushed as it finishes, keyed by (policy, env_id,
+  seed), with the identity of the policy that ran it (`policy_identity`: a checkpoint's directory, step,
+  weights fingerprint and policy settings). A rerun reads it and skips finished episodes; a line cut short
+  by a kill is ignored (and rewritten when its episode reruns); a crashed episode is retried.
 - `summary.json`: `{"tasks": {env_id: {"success_rate": ..., "episodes": ..., ...}}, "policies": {name:
   {"tasks": {...}, "average": {...}}}, ...}`; the top-level "tasks" is the first policy's (the one under
   evaluation); every evaluated policy, baselines included, is under "policies".
@@ -40,7 +41,11 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 
 
 class EpisodeLog:
-    """The append-only `episodes.jsonl` of one eval directory."""
+    """The append-only `episodes.jsonl` of one eval directory.
+
+    A row of a crashed episode (reason "crashed", its traceback kept for diagnosis) is never a finished
+    episode: a rerun retries it. Of several finished rows with one key (a log written before the directory
+    lock existed, by two evals at once), the first counts."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -58,8 +63,13 @@ class EpisodeLog:
     def key(result: dict) -> tuple[str, str, int]:
         return (result["policy"], result["env_id"], int(result["seed"]))
 
-    def done(self) -> set[tuple[str, str, int]]:
-        return {self.key(r) for r in self.results}
+    def finished(self) -> dict[tuple[str, str, int], dict]:
+        """key -> the result of each finished (not crashed) episode, the first row of a key."""
+        out: dict = {}
+        for r in self.results:
+            if r[C.INFO_FAILURE_REASON] != C.FAIL_CRASHED:
+                out.setdefault(self.key(r), r)
+        return out
 
     def append(self, result: dict) -> None:
         self.results.append(result)

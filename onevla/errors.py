@@ -13,6 +13,11 @@ class ActionError(OneVLAError, ValueError):
     """An action has the wrong shape or non-finite values; rejected before it reaches the simulator."""
 
 
+class EpisodeEndedError(OneVLAError, RuntimeError):
+    """An env was stepped with no episode running (it terminated or was truncated, or was never reset);
+    nothing moved and no metric changed: call reset()."""
+
+
 class RenderError(OneVLAError, RuntimeError):
     """No usable OpenGL backend for offscreen rendering (names MUJOCO_GL and what to try)."""
 
@@ -24,3 +29,13 @@ class SceneError(OneVLAError, ValueError):
 class DataError(OneVLAError, ValueError):
     """A dataset on disk or a frame handed to the writer is not what the format requires (names the file or
     feature, and what was expected)."""
+
+
+class EvalError(OneVLAError, RuntimeError):
+    """An evaluation cannot produce a result it could stand behind: a policy that does not load or act, or
+    episodes that crashed (they are never counted as failures)."""
+
+
+class CheckpointError(OneVLAError, ValueError):
+    """A checkpoint's file is missing, cut short, not valid JSON, holds a value of the wrong type, or does not
+    fit the checkpoint's other files (names the file and what is wrong)."""

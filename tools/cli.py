@@ -5,8 +5,11 @@
 The resolved config is saved next to every output by the verb itself.
 """
 
+import sys
+
 import tyro
 
+from onevla.errors import OneVLAError
 from onevla.eval.evaluate import EvalConfig, evaluate
 
 
@@ -36,13 +39,22 @@ def _commands() -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Parse and run a verb. A project error (a user's mistake, or a fault the verb detected and named) is
+    printed as one line on stderr with exit status 2, never as a traceback; Ctrl-C exits with 130."""
     commands = _commands()
     config = tyro.extras.subcommand_cli_from_dict(
         {verb: cls for verb, (cls, _) in commands.items()}, prog="onevla", args=argv
     )
-    for cls, run in commands.values():
+    for verb, (cls, run) in commands.items():
         if isinstance(config, cls):
-            run(config)
+            try:
+                run(config)
+            except OneVLAError as exc:
+                print(f"onevla {verb}: error: {exc}", file=sys.stderr, flush=True)
+                raise SystemExit(2) from None
+            except KeyboardInterrupt:
+                print(f"onevla {verb}: interrupted", file=sys.stderr, flush=True)
+                raise SystemExit(130) from None
             return
 
 

@@ -20,14 +20,14 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
+from onevla import outdir
 from onevla.errors import ConfigError
+from onevla.processes import process_pool, stop_on_sigterm
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.suites import get_suite
@@ -63,6 +63,7 @@ class GenerateConfig:
         suite.select(self.tasks)
         if self.out is None:  # resolved here, so meta/generation.json records what was used
             object.__setattr__(self, "out", f"runs/data/{self.suite}")
+        outdir.check_kind(self.out, "dataset")
         if self.max_steps is None:
             object.__setattr__(self, "max_steps", suite.max_steps)
         if self.episodes <= 0:
@@ -179,7 +180,13 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
 
 # --- the parent: ordered commits --------------------------------------------------------------------------
 def generate(config: GenerateConfig) -> dict:
-    """Record every item not yet committed or known to fail; return a report of the run."""
+    """Record every item not yet committed or known to fail; return a report of the run. One generator at
+    a time writes a dataset (a second is refused, naming the first)."""
+    with outdir.lock(config.out):
+        return _generate(config)
+
+
+def _generate(config: GenerateConfig) -> dict:
     from onevla.sim.data.writer import DatasetWriter
 
     spec = dataset_spec(config)
@@ -202,7 +209,9 @@ def generate(config: GenerateConfig) -> dict:
     started = time.perf_counter()
     written = 0
     finished_at = []  # [s] perf_counter at each finished item, for the steady-state rate
-    try:
+    # SIGTERM stops the run like Ctrl-C: the workers are killed, the committed episodes stay (a write is
+    # atomic per episode), and the same command completes the dataset later.
+    with stop_on_sigterm(), bar:  # tqdm closes its bar on leaving the block
         for (env_id, seed), result in _ordered_results(config, spec, todo):
             finished_at.append(time.perf_counter())
             if result["ok"]:
@@ -212,8 +221,6 @@ def generate(config: GenerateConfig) -> dict:
                 failed[f"{env_id}|{seed}"] = result["reason"]
                 save_sidecar()
             bar.update(1)
-    finally:
-        bar.close()
     elapsed = time.perf_counter() - started
     report = {
         "dataset": str(root),
@@ -260,9 +267,8 @@ def _ordered_results(config: GenerateConfig, spec: S.DatasetSpec, todo: list[tup
         for env_id, seed in todo:
             yield (env_id, seed), record_episode(config, spec, env_id, seed)
         return
-    ctx = get_context("spawn")  # fork was seen to hang with MuJoCo's GL contexts here (DESIGN.md 4)
     in_flight = 2 * config.workers  # bounded look-ahead: finished episodes wait in memory for their turn
-    with ProcessPoolExecutor(config.workers, mp_context=ctx) as pool:
+    with process_pool(config.workers) as pool:
         futures = {}
         next_submit = 0
         for position, item in enumerate(todo):

@@ -6,7 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from onevla.errors import ConfigError
+from onevla.errors import ConfigError, EvalError, OneVLAError
+from onevla.eval.checkpoint_policy import PolicyConfig
 from onevla.eval.evaluate import EvalConfig, evaluate
 from onevla.eval.policies import make_policy
 from onevla.eval.report import EpisodeLog, wilson_interval
@@ -140,9 +141,9 @@ def test_wilson_interval_brackets_the_rate():
 
 def test_episode_log_ignores_a_truncated_line(tmp_path):
     path = tmp_path / "episodes.jsonl"
-    path.write_text('{"policy": "expert", "env_id": "x", "seed": 0}\n{"policy": "exp')
+    path.write_text('{"policy": "expert", "env_id": "x", "seed": 0, "failure_reason": null}\n{"policy": "exp')
     log = EpisodeLog(path)
-    assert log.done() == {("expert", "x", 0)}
+    assert set(log.finished()) == {("expert", "x", 0)}
     assert path.read_text().endswith("}\n")
 
 
@@ -193,35 +194,80 @@ def test_results_do_not_depend_on_the_worker_count(tmp_path):
 
 class _CrashOnSeedOne:
     name = "crashy"
+    crash = True  # the bug; a test "fixes" it by setting this False
 
     def reset(self, env, seed):
         self.seed = seed
 
     def act(self, obs):
-        if self.seed == 1:
+        if self.seed == 1 and _CrashOnSeedOne.crash:
             raise RuntimeError("policy bug on seed 1")
         return np.zeros(C.ACTION_DIM, dtype=np.float32)
 
 
-def test_a_crash_in_one_episode_fails_only_that_episode(tmp_path, monkeypatch):
+def test_a_crashed_episode_fails_the_run_is_never_counted_and_is_retried(tmp_path, monkeypatch):
     from onevla.eval import policies
 
     monkeypatch.setitem(policies.POLICIES, "crashy", _CrashOnSeedOne)
-    summary = evaluate(_config(tmp_path, policy=("crashy",), episodes=3, max_steps=4, image_size=56))
-    episodes = _episodes(tmp_path / "ev")
-    crashed = episodes[("crashy", TASK, 1)]
-    assert crashed["failure_reason"] == C.FAIL_CRASHED and "policy bug on seed 1" in crashed["traceback"]
-    assert episodes[("crashy", TASK, 0)]["failure_reason"] == C.FAIL_NOT_ON_TARGET
-    assert episodes[("crashy", TASK, 2)]["steps"] == 4
+    monkeypatch.setattr(_CrashOnSeedOne, "crash", True)
+    config = _config(tmp_path, policy=("crashy",), episodes=3, max_steps=4, image_size=56)
+    with pytest.raises(
+        EvalError, match=r"1 episode\(s\) crashed .* seed 1: RuntimeError: policy bug on seed 1"
+    ):
+        evaluate(config)
+    out = tmp_path / "ev"
+    assert not (out / "summary.json").exists() and not (out / "table.md").exists()
+    rows = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    crashed = [r for r in rows if r["failure_reason"] == C.FAIL_CRASHED]
+    assert [r["seed"] for r in crashed] == [1] and "policy bug on seed 1" in crashed[0]["traceback"]
+    assert set(EpisodeLog(out / "episodes.jsonl").finished()) == {("crashy", TASK, 0), ("crashy", TASK, 2)}
+    with pytest.raises(EvalError, match="crashed"):  # the same bug again: an error again, not a 0 % result
+        evaluate(config)
+    monkeypatch.setattr(_CrashOnSeedOne, "crash", False)  # the cause fixed: the rerun retries seed 1 only
+    summary = evaluate(config)
+    rows = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in rows if r["failure_reason"] != C.FAIL_CRASHED] == [0, 2, 1]
     assert summary["tasks"][TASK]["episodes"] == 3
-    # The crashed episode has no closest approach: the mean is over the two that ran.
-    assert crashed["closest_approach"] is None
-    ran = [episodes[("crashy", TASK, s)]["closest_approach"] for s in (0, 2)]
-    assert summary["tasks"][TASK]["closest_approach"] == pytest.approx(sum(ran) / 2)
+    assert summary["tasks"][TASK]["failure_reasons"] == {C.FAIL_NOT_ON_TARGET: 3}
 
 
-def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path):
-    """A tiny model trained 2 steps, evaluated on one episode per task over 2 workers, with the blind row."""
+def test_episode_log_counts_a_key_written_twice_once(tmp_path):
+    path = tmp_path / "episodes.jsonl"
+    row = {"policy": "random", "env_id": "x", "failure_reason": None}
+    path.write_text(
+        "".join(json.dumps({**row, "seed": s, "steps": i}) + "\n" for i, s in enumerate([0, 0, 1, 1]))
+    )
+    finished = EpisodeLog(path).finished()
+    assert sorted(finished) == [("random", "x", 0), ("random", "x", 1)]
+    assert [finished[("random", "x", s)]["steps"] for s in (0, 1)] == [0, 2]  # the first row of a key counts
+
+
+def test_a_second_eval_into_a_directory_in_use_is_refused(tmp_path):
+    from onevla import outdir
+
+    config = _config(tmp_path, policy=("random",), episodes=1, max_steps=2)
+    with outdir.lock(config.out):
+        with pytest.raises(ConfigError, match=r"in use by pid \d+"):
+            evaluate(config)
+    assert not (tmp_path / "ev" / "episodes.jsonl").exists()
+    assert evaluate(config)["tasks"][TASK]["episodes"] == 1  # the lock is released with its holder
+
+
+@pytest.mark.parametrize("out", ["file", "dataset"])
+def test_eval_out_onto_a_file_or_a_dataset_is_refused(tmp_path, out):
+    target = tmp_path / "x"
+    if out == "file":
+        target.write_text("notes")
+    else:
+        (target / "meta").mkdir(parents=True)
+        (target / "meta" / "info.json").write_text("{}")
+    with pytest.raises(ConfigError, match="is a file" if out == "file" else "is a dataset"):
+        _config(tmp_path, out=str(target))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A tiny model trained 2 steps on a small manipulation dataset: its run directory."""
     import sys
     from pathlib import Path
 
@@ -231,11 +277,69 @@ def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path):
     from onevla.train.config import TrainConfig
     from onevla.train.trainer import train
 
-    write_dataset(tmp_path / "data", [6] * 4, "mani", seed=0)
-    run = tmp_path / "run"
-    train(TrainConfig(preset="tiny", data=(str(tmp_path / "data"),), out=str(run), tasks="mani", steps=2,
+    root = tmp_path_factory.mktemp("tiny_run")
+    write_dataset(root / "data", [6] * 4, "mani", seed=0)
+    train(TrainConfig(preset="tiny", data=(str(root / "data"),), out=str(root / "run"), tasks="mani", steps=2,
                       batch_size=4, image_size=32, save_every=0, val_every=0, progress=False,
                       tensorboard=False, threads=1, warmup_steps=1, val_episodes=0.25))  # fmt: skip
+    return root / "run"
+
+
+def _truncate_ema(run):
+    ema = run / "checkpoints" / "step-0000002" / "ema.safetensors"
+    ema.write_bytes(ema.read_bytes()[:40])
+
+
+@pytest.mark.parametrize("fault", ["missing_run", "empty_run", "execute_past_horizon", "truncated_ema"])
+def test_a_policy_that_cannot_load_fails_the_run_before_any_episode(tmp_path, tiny_run, fault):
+    import shutil
+
+    run = tmp_path / "run"
+    if fault == "empty_run":
+        run.mkdir()
+    elif fault != "missing_run":
+        shutil.copytree(tiny_run, run)
+    if fault == "truncated_ema":
+        _truncate_ema(run)
+    checkpoint = PolicyConfig(execute=9) if fault == "execute_past_horizon" else PolicyConfig()
+    config = _config(tmp_path, policy=(f"checkpoint:{run}", "random"), checkpoint=checkpoint, episodes=1,
+                     max_steps=2, image_size=56)  # fmt: skip
+    match = {"missing_run": "no checkpoint at", "empty_run": "no checkpoint at",
+             "execute_past_horizon": "execute must be in 1..5",
+             "truncated_ema": "ema.safetensors"}[fault]  # fmt: skip
+    with pytest.raises(OneVLAError, match=match):
+        evaluate(config)
+    out = tmp_path / "ev"
+    assert not (out / "episodes.jsonl").exists() or not (out / "episodes.jsonl").read_text()
+    assert not (out / "summary.json").exists()
+
+
+def test_rerun_with_other_policy_settings_or_a_replaced_checkpoint_is_refused(tmp_path, tiny_run):
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    config = _config(tmp_path, policy=(f"checkpoint:{run}",), episodes=1, max_steps=2, image_size=56)
+    evaluate(config)
+    before = (tmp_path / "ev" / "episodes.jsonl").read_text()
+    with pytest.raises(ConfigError, match=r"config: .*'execute': 2.*'execute': 3"):
+        evaluate(dataclasses.replace(config, checkpoint=PolicyConfig(execute=3)))
+    ema = run / "checkpoints" / "step-0000002" / "ema.safetensors"  # the run replaced at the same path
+    weights = load_file(ema)
+    name = next(iter(weights))
+    weights[name] = weights[name] + 1e-3
+    save_file(weights, ema)
+    with pytest.raises(ConfigError, match="weights_sha256"):
+        evaluate(config)
+    assert (tmp_path / "ev" / "episodes.jsonl").read_text() == before
+    assert json.loads((tmp_path / "ev" / "config.json").read_text())["checkpoint"]["execute"] == 2
+
+
+def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path, tiny_run):
+    """A tiny model trained 2 steps, evaluated on one episode per task over 2 workers, with the blind row."""
+    run = tiny_run
     config = EvalConfig(policy=(f"checkpoint:{run}", f"blind:{run}", "random"), episodes=1, max_steps=6,
                         image_size=56, workers=2, out=str(tmp_path / "ev"))  # fmt: skip
     summary = evaluate(config)
@@ -243,6 +347,6 @@ def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path):
     assert len(episodes) == 3 * 4  # 3 policies x 4 tasks x 1 episode
     assert all(r["failure_reason"] != C.FAIL_CRASHED for r in episodes.values()), episodes
     meta = summary["checkpoints"][f"checkpoint:{run}"]
-    assert meta["step"] == 2 and len(meta["normalizer"]) == 16
+    assert meta["step"] == 2 and len(meta["normalizer"]) == 16 and len(meta["weights_sha256"]) == 16
     table = (tmp_path / "ev" / "table.md").read_text()
     assert f"checkpoint:{run}" in table and f"blind:{run}" in table

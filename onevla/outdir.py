@@ -1,0 +1,61 @@
+"""Output directories of the verbs: what kind each is, and one writer at a time.
+
+`onevla generate` writes a dataset, `onevla eval` an eval directory, `onevla train` a run. Each refuses an
+`--out` that is a file or a directory of another kind (a dataset recorded into an eval directory would mix
+the two for good), and `lock` keeps a second process from writing into a directory while one is at it (two
+evals into one directory once counted every episode twice).
+"""
+
+import contextlib
+import fcntl
+import os
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from onevla.errors import ConfigError
+
+# A file that marks each kind of output directory (the verbs' own file names).
+MARKERS = {
+    "dataset": "meta/info.json",
+    "eval directory": "episodes.jsonl",
+    "training run": "train_config.json",
+}
+LOCK_FILE = ".lock"
+
+
+def check_kind(path: str | Path, kind: str, field: str = "--out") -> None:
+    """Refuse `path` as the output of a `kind` (a key of MARKERS) when it is a file or holds another kind."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{field} {path} is a file; give a directory (new, or a {kind} to continue)")
+    for other, marker in MARKERS.items():
+        if other != kind and (path / marker).is_file():
+            raise ConfigError(
+                f"{field} {path} is a {other} (it holds {marker}), not a {kind}; give another directory"
+            )
+
+
+@contextlib.contextmanager
+def lock(path: str | Path) -> Iterator[None]:
+    """Hold an exclusive lock on directory `path` (created if missing) for the block; a second holder is
+    refused with a ConfigError naming the first. The lock is the kernel's (`flock` on `path/.lock`), so a
+    killed holder releases it; the file's text (pid, host, start time) only names the holder."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 512, 0).decode(errors="replace").strip() or "another process"
+            raise ConfigError(
+                f"{path} is in use by {holder}; wait for it to finish or give another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        started = time.strftime("%Y-%m-%d %H:%M:%S")
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since {started}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock

@@ -1,0 +1,49 @@
+"""Output directories: a verb refuses a file or another verb's directory as its --out, and one writer at a
+time holds a directory (the lock dies with its holder)."""
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from onevla import outdir
+from onevla.errors import ConfigError
+from onevla.sim.data.generate import GenerateConfig
+
+
+@pytest.mark.parametrize("kind", ["file", "eval directory", "training run"])
+def test_generate_out_onto_a_file_or_another_verbs_directory_is_refused(tmp_path, kind):
+    target = tmp_path / "out"
+    if kind == "file":
+        target.write_text("notes")
+    else:
+        target.mkdir()
+        (target / outdir.MARKERS[kind]).write_text("")
+    with pytest.raises(ConfigError, match="is a file" if kind == "file" else f"is a {kind}"):
+        GenerateConfig(episodes=1, out=str(target))
+
+
+def test_a_second_generate_into_a_dataset_in_use_is_refused(tmp_path):
+    from onevla.sim.data.generate import generate
+
+    config = GenerateConfig(episodes=1, tasks=("PutCarrotOnPlate",), out=str(tmp_path / "d"), progress=False)
+    with outdir.lock(config.out), pytest.raises(ConfigError, match=r"in use by pid \d+ on "):
+        generate(config)
+
+
+def test_the_lock_of_a_killed_holder_is_free(tmp_path):
+    code = f"from onevla import outdir; import time\nwith outdir.lock({str(tmp_path)!r}):\n    time.sleep(60)"
+    holder = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 30
+        while not (tmp_path / outdir.LOCK_FILE).exists() or not (tmp_path / outdir.LOCK_FILE).read_text():
+            assert time.monotonic() < deadline and holder.poll() is None
+            time.sleep(0.05)
+        with pytest.raises(ConfigError, match=f"pid {holder.pid}"), outdir.lock(tmp_path):
+            pass
+    finally:
+        holder.kill()
+        holder.wait()
+    with outdir.lock(tmp_path):  # no stale lock to clear by hand
+        pass
