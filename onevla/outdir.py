@@ -51,7 +51,7 @@ def lock(path: str | Path) -> Iterator[None]:
         except BlockingIOError:
             holder = os.pread(fd, 512, 0).decode(errors="replace").strip() or "another process"
             raise ConfigError(
-                f"{path} is in use by {holder}; wait for it to finish or give another --out"
+                f"{path} is in use by {holder}; wait for it to finish, or write to another directory"
             ) from None
         os.ftruncate(fd, 0)
         started = time.strftime("%Y-%m-%d %H:%M:%S")

@@ -17,6 +17,7 @@ line, and the resolved config is saved as `RUN/train_config.json`.
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 
 from onevla.errors import ConfigError
 from onevla.train.data import Mix
@@ -31,7 +32,7 @@ class TrainConfig:
     """One training run. Fields left at None take the preset's value (TRAIN_PRESETS)."""
 
     preset: str = "tiny"  # model and recipe preset: tiny | small | paper
-    data: tuple[str, ...] = ()  # dataset roots (LeRobot v3, written by `onevla generate`)
+    data: tuple[str, ...] = ()  # dataset roots (LeRobot v3, written by `onevla generate`), each once
     out: str = "runs/train"  # run directory: checkpoints, metrics.jsonl, tb/, train_config.json
     steps: int | None = None  # total optimiser steps over all stages
     resume: bool = False  # continue the run in `out` from its last complete checkpoint
@@ -104,6 +105,15 @@ class TrainConfig:
             raise ConfigError("grad_clip, weight_decay, augment_px and threads must be >= 0")
         if not 0 < self.val_episodes < 1:
             raise ConfigError(f"val_episodes must be a share in (0, 1); got {self.val_episodes}")
+        seen: dict[Path, str] = {}  # resolved root -> as given: `runs/d`, `./runs/d/` and a link are one
+        for root in self.data:
+            resolved = Path(root).resolve()
+            if resolved in seen:
+                raise ConfigError(
+                    f"data lists the dataset {resolved} twice (as {seen[resolved]!r} and {root!r}); give "
+                    f"each dataset once (one listed twice would be sampled twice as often, silently)"
+                )
+            seen[resolved] = root
         if self.preset == "paper" and not self.backbone_path:
             raise ConfigError(
                 "the paper preset needs --backbone-path, a local Qwen2.5-VL-3B-Instruct directory"

@@ -1,8 +1,11 @@
-"""Check a dataset on disk against the format (`check_dataset`) and summarise it (`dataset_info`).
+"""Check a dataset on disk against the format (`check_dataset`, or `check_metadata` for meta/ alone),
+summarise it (`dataset_info`), and recompute its meta/stats.json (`episodes_stats`).
 
 `check_dataset` reads every file the dataset references and reports each problem as one line that says
 what is wrong where (file, episode, feature). It decodes only the first image of each camera per episode
 (decoding all of them would take as long as training on them); every parquet page is checksum-verified.
+`check_metadata` runs the same checks on meta/ only (info.json, tasks, episodes, stats.json): a fraction
+of the time, and what `dataset_info` relies on.
 """
 
 import json
@@ -26,36 +29,77 @@ from onevla.sim.data.reader import (
 
 TIMESTAMP_TOLERANCE = 1e-4  # [s] LeRobot's tolerance for timestamps against frame_index / fps
 STATS_RTOL, STATS_ATOL = 1e-5, 1e-7  # stats.json against a recomputation from the episodes' stats
+TOTAL_KEYS = ("total_episodes", "total_frames", "total_tasks")  # counts of meta/info.json
 
 
 def check_dataset(root: Path | str) -> list[str]:
     """Every problem found in the dataset at `root`; empty when it is consistent."""
     root = Path(root)
-    try:
-        info = read_info(root)
-    except DataError as exc:
-        return [str(exc)]
-    problems = [f"{S.INFO_PATH}: missing key {k!r}" for k in S.INFO_KEYS if k not in info]
-    features = info["features"]
-    for key, ft in features.items():
-        try:
-            arrow_type(ft)
-        except (DataError, KeyError, TypeError) as exc:
-            problems.append(f"{S.INFO_PATH}: feature {key!r}: {exc}")
-    if problems:
-        return problems
-    n_episodes, n_frames = int(info["total_episodes"]), int(info["total_frames"])
-    if info["splits"] != {"train": f"0:{n_episodes}"}:
-        problems.append(f"{S.INFO_PATH}: splits is {info['splits']}, expected {{'train': '0:{n_episodes}'}}")
-
-    tasks = _check_tasks(root, int(info["total_tasks"]), problems)
-    rows = _check_episode_rows(root, features, n_episodes, n_frames, problems)
+    problems, info, tasks, rows = _check_meta(root)
     if rows is None:
         return problems
     _check_data_files(root, info, rows, tasks, problems)
     _check_vqa(root, info, rows, problems)
     _check_orphans(root, info, rows, problems)
-    _check_stats(root, features, rows, n_frames, problems)
+    return problems
+
+
+def check_metadata(root: Path | str) -> list[str]:
+    """The problems `check_dataset` finds in meta/ alone (info.json, tasks.parquet, episodes, stats.json);
+    no data or VQA file is read."""
+    return _check_meta(Path(root))[0]
+
+
+def _check_meta(root: Path, stats: bool = True) -> tuple[list[str], dict, list | None, list[dict] | None]:
+    """(problems, info, tasks, committed episode rows) of meta/; rows is None when the checks of the data
+    files cannot go on (info.json or meta/episodes unusable). `stats`: check meta/stats.json too."""
+    try:
+        info = read_info(root)
+    except DataError as exc:
+        return [str(exc)], {}, None, None
+    problems = _check_info(info)
+    if problems:
+        return problems, info, None, None
+    features = info["features"]
+    n_episodes, n_frames = info["total_episodes"], info["total_frames"]
+    if info["splits"] != {"train": f"0:{n_episodes}"}:
+        problems.append(f"{S.INFO_PATH}: splits is {info['splits']}, expected {{'train': '0:{n_episodes}'}}")
+    tasks = _check_tasks(root, info["total_tasks"], problems)
+    rows = _check_episode_rows(root, features, n_episodes, n_frames, problems)
+    if rows is not None and stats:
+        _check_stats(root, features, rows, n_frames, problems)
+    return problems, info, tasks, rows
+
+
+def _check_info(info: dict) -> list[str]:
+    """What the other checks rely on in meta/info.json: its keys, features, totals, fps and data_path."""
+    problems = [f"{S.INFO_PATH}: missing key {k!r}" for k in S.INFO_KEYS if k not in info]
+    features = info["features"]
+    if not isinstance(features, dict) or not features:
+        what = "an empty object" if isinstance(features, dict) else f"a {type(features).__name__}"
+        return [
+            *problems,
+            f"{S.INFO_PATH}: features is {what}, expected an object of feature -> {{dtype, shape, ...}}",
+        ]
+    for key, ft in features.items():
+        try:
+            arrow_type(ft)
+        except (DataError, KeyError, TypeError) as exc:
+            problems.append(f"{S.INFO_PATH}: feature {key!r}: {exc}")
+    for key in TOTAL_KEYS:
+        value = info[key]
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            problems.append(f"{S.INFO_PATH}: {key} is {value!r}, expected a non-negative integer")
+    fps = info["fps"]
+    if not isinstance(fps, int | float) or isinstance(fps, bool) or not fps > 0:
+        problems.append(f"{S.INFO_PATH}: fps is {fps!r}, expected a positive number of frames per second")
+    try:
+        info["data_path"].format(chunk_index=0, file_index=0)
+    except (AttributeError, KeyError, IndexError, ValueError):
+        problems.append(
+            f"{S.INFO_PATH}: data_path {info['data_path']!r} is not a template of chunk_index and "
+            f"file_index (LeRobot's is {S.DATA_PATH!r})"
+        )
     return problems
 
 
@@ -119,6 +163,12 @@ def _check_episode_rows(root, features, n_episodes, n_frames, problems) -> list[
             f"(an interrupted write; a resumed writer replaces them)"
         )
     rows = rows[:n_episodes]
+    null = {r[S.EPISODES_EPISODE_INDEX]: [c for c in stats_columns(features) if r[c] is None] for r in rows}
+    null = {i: columns for i, columns in null.items() if columns}
+    for i, columns in null.items():
+        problems.append(f"meta/episodes: episode {i}: no per-episode stats in {columns[:4]}")
+    if null:  # stats.json, their aggregate, cannot be recomputed
+        return None
     expected_from = 0
     for r in rows:
         i, length = r[S.EPISODES_EPISODE_INDEX], r[S.EPISODES_LENGTH]
@@ -270,25 +320,34 @@ def _check_orphans(root, info, rows, problems) -> None:
 
 
 def _check_stats(root, features, rows, n_frames, problems) -> None:
+    """meta/stats.json against the aggregate of the committed episodes' stats. Its problems name the file
+    with the dataset's root: stats are what the normaliser of every later run is built from."""
     path = root / S.STATS_PATH
     if not path.is_file():
-        problems.append(f"{S.STATS_PATH}: missing")
+        problems.append(f"{path}: missing; `onevla data stats {root}` rewrites it from meta/episodes")
         return
     try:
         stats = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        problems.append(f"{S.STATS_PATH}: not valid JSON ({exc})")
+        problems.append(f"{path}: not valid JSON ({exc}); `onevla data stats {root}` rewrites it")
         return
-    recomputed = stats_lib.aggregate([stats_from_row(r, features) for r in rows]) if rows else {}
+    if not isinstance(stats, dict):
+        problems.append(
+            f"{path}: a {type(stats).__name__}, expected an object of feature -> stat -> list "
+            f"(`onevla data stats {root}` rewrites it from the episodes' stats)"
+        )
+        return
+    recomputed = _aggregate(rows, features)
+    first = len(problems)
     for key, ft in features.items():
         if not stats_lib.has_stats(ft) or not rows:
             continue
         entry = stats.get(key)
         if not isinstance(entry, dict):
-            problems.append(f"{S.STATS_PATH}: feature {key!r}: no stats")
+            problems.append(f"{path}: feature {key!r}: no stats")
             continue
         for name in S.STAT_NAMES:
-            where = f"{S.STATS_PATH}: feature {key!r}: {name!r}"
+            where = f"{path}: feature {key!r}: {name!r}"
             if name not in entry:
                 problems.append(f"{where}: missing")
                 continue
@@ -312,16 +371,64 @@ def _check_stats(root, features, rows, n_frames, problems) -> None:
                     f"{np.asarray(want).ravel()[dim]}"
                 )
         if "count" in entry and np.ravel(entry["count"]).tolist() != [n_frames]:
-            problems.append(
-                f"{S.STATS_PATH}: feature {key!r}: count {entry['count']}, total_frames {n_frames}"
-            )
+            problems.append(f"{path}: feature {key!r}: count {entry['count']}, total_frames {n_frames}")
+    if len(problems) > first:
+        problems[first] += f" (`onevla data stats {root}` rewrites {S.STATS_PATH} from the episodes' stats)"
+
+
+def _aggregate(rows: list[dict], features: dict[str, dict]) -> dict[str, dict[str, np.ndarray]]:
+    """stats.json as the writer makes it: the aggregate of the committed episodes' own stats."""
+    return stats_lib.aggregate([stats_from_row(r, features) for r in rows]) if rows else {}
+
+
+def episodes_stats(root: Path | str) -> dict[str, dict[str, np.ndarray]]:
+    """meta/stats.json recomputed as the writer writes it (and `check_dataset` expects it): the aggregate of
+    the per-episode stats that meta/episodes holds for the committed episodes. Those were computed from
+    the frames when each episode was written, so this reads meta/ only. A DataError names the dataset and
+    lists the problems when info.json or meta/episodes do not check, or when the stats are not finite."""
+    root = Path(root)
+    problems, info, _, rows = _check_meta(root, stats=False)
+    if problems or rows is None:
+        raise DataError(_problems_message(root, problems, f"{S.STATS_PATH} not rewritten"))
+    stats = _aggregate(rows, info["features"])
+    bad = sorted(key for key, s in stats.items() if not all(np.all(np.isfinite(v)) for v in s.values()))
+    if bad:
+        raise DataError(
+            f"{root / S.EPISODES_DIR}: the per-episode stats of {bad} are not finite, and so would be "
+            f"{S.STATS_PATH}; the data holds non-finite values (`onevla data check {root}` names where)"
+        )
+    return stats
+
+
+def _problems_message(root: Path, problems: list[str], outcome: str) -> str:
+    """One error for the problems `_check_meta` found: the dataset, what was not done, each problem."""
+    lines = "".join(f"\n- {p}" for p in problems[:20])
+    more = f"\n- ... and {len(problems) - 20} more" if len(problems) > 20 else ""
+    return f"{root}: {outcome}; {len(problems)} problem(s) in its metadata (meta/):{lines}{more}"
 
 
 def dataset_info(root: Path | str) -> dict:
-    """A summary: episodes per env id and task, frames, VQA rows, sizes on disk, fps, features."""
-    reader = DatasetReader(root)
+    """A summary: episodes per env id and task, frames, VQA rows, sizes on disk, fps, features.
+
+    The metadata it summarises is checked first (`check_metadata`, and that every data file exists): a
+    DataError naming the dataset and listing the problems when that fails. The data files' contents are
+    not read (`check_dataset` does that, at the cost of reading them all); the summary's "checked" says so.
+    """
     root = Path(root)
-    data_bytes = sum(reader.data_path(i).stat().st_size for i in range(reader.num_episodes))
+    problems = check_metadata(root)
+    if problems:
+        raise DataError(
+            _problems_message(root, problems, f"not summarised (`onevla data check {root}` checks it all)")
+        )
+    reader = DatasetReader(root)
+    data_files = sorted({reader.data_path(i) for i in range(reader.num_episodes)})
+    missing = [path for path in data_files if not path.is_file()]
+    if missing:
+        raise DataError(
+            f"{missing[0]}: no such file ({len(missing)} of the {len(data_files)} data files meta/episodes "
+            f"references are missing; `onevla data check {root}` lists them)"
+        )
+    data_bytes = sum(path.stat().st_size for path in data_files)
     vqa_bytes = sum(
         p.stat().st_size for i in range(reader.num_episodes) if (p := reader.vqa_path(i)).exists()
     )
@@ -330,6 +437,8 @@ def dataset_info(root: Path | str) -> dict:
     per_env = Counter(ep.get(S.EP_ENV_ID) for ep in reader.episodes)
     return {
         "root": str(root),
+        "checked": "meta/ only (info.json, tasks, episodes, stats.json); the data files' contents were not "
+        f"read: `onevla data check {root}` checks them",
         "fps": reader.fps,
         "episodes": reader.num_episodes,
         "frames": frames,

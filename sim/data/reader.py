@@ -212,7 +212,7 @@ class DatasetReader:
         self.features: dict[str, dict] = self.info["features"]
         self.fps = self.info["fps"]
         self.tasks = self._read_tasks()
-        self.episodes = [_decode_row(row) for row in self._read_episode_rows()]
+        self.episodes = [_decode_row(row, self.root / S.EPISODES_DIR) for row in self._read_episode_rows()]
         self.stats = self._read_stats()
         self._from = np.array([ep[S.EPISODES_FROM] for ep in self.episodes], dtype=np.int64)
         self._to = np.array([ep[S.EPISODES_TO] for ep in self.episodes], dtype=np.int64)
@@ -296,11 +296,17 @@ class DatasetReader:
             stats = from_json(json.loads(path.read_text()))
         except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError, AttributeError) as exc:
             raise DataError(f"{path}: not a stats file of feature -> stat -> list ({exc})") from exc
-        counts = {
-            int(s["count"][0])
-            for key, s in stats.items()
-            if self.features.get(key, {}).get("dtype") != "image"
-        }
+        counts = set()
+        for key, s in stats.items():
+            if self.features.get(key, {}).get("dtype") == "image":
+                continue
+            if "count" not in s or s["count"].shape != (1,):
+                raise DataError(
+                    f"{path}: feature {key!r}: count {s.get('count', 'absent')}, expected [total_frames]; "
+                    f"`onevla data check {self.root}` lists what is wrong, `onevla data stats {self.root}` "
+                    f"rewrites it"
+                )
+            counts.add(int(s["count"][0]))
         if counts and counts != {int(self.info["total_frames"])}:
             # A writer killed between stats.json and info.json: stats.json already holds the lost episode.
             # Never serve it: aggregate the committed episodes' own stats instead.
@@ -456,8 +462,8 @@ def terminal_action(task_type: str, last_action: np.ndarray, where: str = "") ->
     return pad
 
 
-def _decode_row(row: dict) -> dict:
-    """An episodes row with the JSON columns decoded."""
+def _decode_row(row: dict, where: Path) -> dict:
+    """An episodes row with the JSON columns decoded (`where`: its meta/episodes folder, for errors)."""
     out = dict(row)
     for key in S.EPISODES_JSON_COLUMNS:
         if isinstance(out.get(key), str):
@@ -465,6 +471,6 @@ def _decode_row(row: dict) -> dict:
                 out[key] = json.loads(out[key])
             except json.JSONDecodeError as exc:
                 raise DataError(
-                    f"episode {row.get(S.EPISODES_EPISODE_INDEX)}: {key} is not JSON ({exc})"
+                    f"{where}: episode {row.get(S.EPISODES_EPISODE_INDEX)}: {key} is not JSON ({exc})"
                 ) from exc
     return out

@@ -74,6 +74,31 @@ def _schema_mismatch(root):
     _edit_json(root / S.INFO_PATH, lambda info: info["features"][S.STATE].update(shape=[C.STATE_DIM + 1]))
 
 
+def _stats_not_an_object(root):
+    (root / S.STATS_PATH).write_text("[1, 2]")
+
+
+def _features_not_an_object(root):
+    _edit_json(root / S.INFO_PATH, lambda info: info.update(features=[S.ACTION]))
+
+
+def _total_not_an_integer(root):
+    _edit_json(root / S.INFO_PATH, lambda info: info.update(total_frames="16"))
+
+
+def _data_path_not_a_template(root):
+    _edit_json(root / S.INFO_PATH, lambda info: info.update(data_path="data/{chunk}.parquet"))
+
+
+def _episode_stats_null(root):
+    path = root / "meta/episodes/chunk-000/file-000.parquet"
+    column = f"{S.STATS_PREFIX}{S.ACTION}/count"
+    table = pq.read_table(path)
+    i = table.schema.get_field_index(column)
+    table = table.set_column(i, table.schema.field(i), pa.array([[5], None, [4]], table.schema.field(i).type))
+    pq.write_table(table, path)
+
+
 @pytest.mark.parametrize(
     ("plant", "expected"),
     [
@@ -90,6 +115,11 @@ def _schema_mismatch(root):
             _schema_mismatch,
             f"{DATA_1}: feature 'observation.state': column type fixed_size_list<element: float>[14]",
         ),
+        (_stats_not_an_object, "meta/stats.json: a list, expected an object of feature -> stat -> list"),
+        (_features_not_an_object, "meta/info.json: features is a list, expected an object of feature ->"),
+        (_total_not_an_integer, "meta/info.json: total_frames is '16', expected a non-negative integer"),
+        (_data_path_not_a_template, "meta/info.json: data_path 'data/{chunk}.parquet' is not a template"),
+        (_episode_stats_null, "meta/episodes: episode 1: no per-episode stats in ['stats/action/count']"),
     ],
 )
 def test_planted_problem_is_found_and_located(tmp_path, plant, expected):
@@ -97,6 +127,22 @@ def test_planted_problem_is_found_and_located(tmp_path, plant, expected):
     plant(tmp_path)
     problems = check_dataset(tmp_path)
     assert any(expected in p for p in problems), problems
+
+
+@pytest.mark.parametrize("plant", [_missing_stat, _nan_stat, _inconsistent_stat, _stats_not_an_object])
+def test_stats_problems_name_the_datasets_stats_file(tmp_path, plant):
+    write_tiny_dataset(tmp_path)
+    plant(tmp_path)
+    problems = check_dataset(tmp_path)
+    assert problems and all(p.startswith(f"{tmp_path / S.STATS_PATH}: ") for p in problems), problems
+
+
+def test_missing_stats_names_the_command_that_rewrites_them(tmp_path):
+    write_tiny_dataset(tmp_path)
+    (tmp_path / S.STATS_PATH).unlink()
+    assert check_dataset(tmp_path) == [
+        f"{tmp_path / S.STATS_PATH}: missing; `onevla data stats {tmp_path}` rewrites it from meta/episodes"
+    ]
 
 
 def test_dataset_info_summarises_the_dataset(tmp_path):

@@ -8,6 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from onevla import outdir
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
@@ -25,9 +26,11 @@ def _config(out, **kw) -> GenerateConfig:
 
 
 def _content(root) -> dict[str, object]:
-    """Every data, VQA and meta file's content (tables compared as tables, JSON as objects)."""
+    """Every data, VQA and meta file's content (tables compared as tables, JSON as objects); not the
+    generator's own sidecar and lock."""
     out = {}
-    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.name != "generation.json"):
+    skip = ("generation.json", outdir.LOCK_FILE)
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.name not in skip):
         rel = path.relative_to(root).as_posix()
         out[rel] = (
             pq.read_table(path).to_pylist() if path.suffix == ".parquet" else json.loads(path.read_text())

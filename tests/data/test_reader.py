@@ -161,6 +161,32 @@ def test_damaged_parquet_is_an_error_naming_the_file(tmp_path, rel, damage):
         DatasetReader(tmp_path).episode(1)
 
 
+@pytest.mark.parametrize("count", ["absent", []])
+def test_stats_json_with_a_broken_count_is_an_error_naming_the_file(tmp_path, count):
+    write_tiny_dataset(tmp_path, lengths=(3,))
+    path = tmp_path / S.STATS_PATH
+    stats = json.loads(path.read_text())
+    if count == "absent":
+        del stats[S.STATE]["count"]
+    else:
+        stats[S.STATE]["count"] = count
+    path.write_text(json.dumps(stats))
+    expected = rf"{path}: feature 'observation.state': count .*, expected \[total_frames\]"
+    with pytest.raises(DataError, match=expected):
+        DatasetReader(tmp_path)
+
+
+def test_episodes_row_with_invalid_json_is_an_error_naming_the_file(tmp_path):
+    write_tiny_dataset(tmp_path, lengths=(3,))
+    path = tmp_path / EPISODES_FILE
+    table = pq.read_table(path)
+    i = table.schema.get_field_index(S.EP_SCENE)
+    table = table.set_column(i, table.schema.field(i), pa.array(["{not json"], table.schema.field(i).type))
+    pq.write_table(table, path)
+    with pytest.raises(DataError, match=rf"{tmp_path / S.EPISODES_DIR}: episode 0: {S.EP_SCENE} is not JSON"):
+        DatasetReader(tmp_path)
+
+
 def test_reader_ignores_what_info_json_does_not_count(tmp_path):
     write_tiny_dataset(tmp_path)
     path = tmp_path / S.INFO_PATH
