@@ -61,7 +61,12 @@ class RandomPolicy:
         self._rng = np.random.default_rng([seed, 104729])
 
     def act(self, obs: dict) -> np.ndarray:
-        return self._rng.uniform(C.ACTION_LOW, C.ACTION_HIGH).astype(np.float32)
+        a = self._rng.uniform(C.ACTION_LOW, C.ACTION_HIGH).astype(np.float32)
+        if obs[C.OBS_TASK] == C.TASK_NAVI:  # the largest draw as a one-hot: a tie is refused by the env
+            command = int(a[C.NAV_SLICE].argmax())
+            a[C.NAV_SLICE] = 0.0
+            a[C.NAV_SLICE.start + command] = 1.0
+        return a
 
 
 POLICIES = {"expert": ExpertPolicy, "random": RandomPolicy}  # the built-ins, by name

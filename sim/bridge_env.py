@@ -3,7 +3,9 @@
 Control at 5 Hz: each `step` accumulates the action's end-effector deltas onto the target pose, solves
 mink IK once per step (see controller.py) and runs 100 physics substeps at 500 Hz toward the joint targets.
 Success is SimplerEnv's `put_on_in_scene` rule, evaluated every step and judged by the caller at the last
-one; episodes are truncated at `max_steps` and terminate early only when the physics diverges.
+one; episodes are truncated at `max_steps` and terminate early only when the physics diverges. Once a step
+has returned terminated or truncated, `step` raises EpisodeEndedError until `reset` (nothing moves and no
+metric changes after the end).
 """
 
 from dataclasses import asdict, dataclass, field
@@ -26,6 +28,7 @@ from onevla.sim.layouts import (
     sample_layout,
 )
 from onevla.sim.objects import DISTRACTORS, OBJECTS
+from onevla.sim.registration import env_config
 from onevla.sim.robots.widowx import READY_ARM_Q, add_keyframes, robot_only_spec
 from onevla.sim.tabletop import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, _look_at_quat, build_scene
 from onevla.sim.tasks import get_task
@@ -82,6 +85,7 @@ class _EpisodeTrack:
     ik_failures: int = 0
     steps: int = 0
     diverged: bool = False
+    ended: str | None = None  # "terminated" or "truncated" once a step returned it: step refuses until reset
 
 
 class BridgeEnv(gym.Env):
@@ -90,7 +94,7 @@ class BridgeEnv(gym.Env):
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
 
     def __init__(self, **kwargs):
-        self.config = BridgeEnvConfig(**kwargs)
+        self.config = env_config(BridgeEnvConfig, kwargs)
         self.task = get_task(self.config.task)
         self.render_mode = self.config.render_mode
         spec, self.arm = build_scene(self.task)
@@ -107,7 +111,7 @@ class BridgeEnv(gym.Env):
         self._renderer: mujoco.Renderer | None = None
         self.layout: EpisodeLayout | None = None
         self.episode_seed: int | None = None
-        self._track = _EpisodeTrack()
+        self._track = _EpisodeTrack(ended=C.EPISODE_NOT_STARTED)
 
         size = self.config.image_size
         self.action_space = gym.spaces.Box(C.ACTION_LOW, C.ACTION_HIGH, dtype=np.float32)
@@ -168,6 +172,8 @@ class BridgeEnv(gym.Env):
         return self._observation(), self._info(IKResult(True, None, 0.0, 0.0))
 
     def step(self, action):
+        if self._track.ended is not None:
+            raise C.episode_ended_error(self._track.ended, self._track.steps)
         action = C.validate_action(action)
         m, d = self.model, self.data
         q_from = self.controller.q_cmd
@@ -196,6 +202,8 @@ class BridgeEnv(gym.Env):
         info = self._info(ik)
         terminated = self._track.diverged
         truncated = not terminated and self._track.steps >= self.config.max_steps
+        if terminated or truncated:
+            self._track.ended = "terminated" if terminated else "truncated"
         reward = float(info[C.INFO_SUCCESS])
         return self._observation(), reward, terminated, truncated, info
 

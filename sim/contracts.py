@@ -6,7 +6,7 @@ the layout from its config); everything else does.
 
 import numpy as np
 
-from onevla.errors import ActionError
+from onevla.errors import ActionError, EpisodeEndedError
 
 # --- Unified action (11 dims) ---------------------------------------------------------------------------
 # [p_forward, p_turn_left, p_turn_right, p_stop | dx, dy, dz, droll, dpitch, dyaw, gripper]
@@ -98,7 +98,7 @@ INFO_EPISODE_SEED = "episode_seed"
 FAIL_DIVERGED = "diverged"  # the physics blew up
 FAIL_NAN_ACTION = "nan_action"  # the policy returned a non-finite action (the simulator was not stepped)
 FAIL_NOT_ON_TARGET = "not_on_target"  # ran to the end without success
-FAIL_CRASHED = "crashed"  # the policy or env raised (eval keeps the traceback); the episode counts as failed
+FAIL_CRASHED = "crashed"  # the policy or env raised: eval keeps the row and its traceback, never counts it
 FAIL_NOT_AT_GOAL = "not_at_goal"  # navigation: the episode ended outside the success radius
 
 # --- Navigation info keys (VLN-CE's metrics, sim/nav/metrics.py; distances geodesic unless noted) -------
@@ -128,22 +128,104 @@ ONEVLA_FORCE_STOP_STEPS = 200
 ONEVLA_NO_PROGRESS_STEPS = 25
 
 
-def validate_action(action) -> np.ndarray:
-    """The unified action as every env takes it: shape (ACTION_DIM,) and finite, else a clear ActionError
-    (rejected before it reaches `data.ctrl`: MuJoCo would silently zero all controls on NaN); clipped to
-    the action bounds.  -> (ACTION_DIM,) float64"""
-    a = np.array(action, dtype=np.float64)  # a copy: clipped in place below
+_REAL_KINDS = "iuf"  # numpy dtype kinds an action may have: signed and unsigned integers, floating point
+_DTYPE_KINDS = {  # why each other kind is refused, for the message
+    "b": "booleans: a mask, not an action; pass numbers, e.g. a float one-hot",
+    "c": "complex numbers: the imaginary part would be dropped",
+    "U": "text",
+    "S": "bytes",
+    "O": "Python objects",
+    "V": "raw or structured records",
+    "M": "dates",
+    "m": "time spans",
+}
+
+
+def _checked_action(action) -> np.ndarray:
+    """`action` as a float64 copy after the checks every env makes: real numbers, shape (ACTION_DIM,),
+    finite; anything else is a clear ActionError.  -> (ACTION_DIM,) float64"""
+    try:
+        a = np.asarray(action)
+    except (ValueError, TypeError) as exc:  # ragged nesting, or an object numpy cannot make an array of
+        raise ActionError(
+            f"action must be an array of {ACTION_DIM} numbers; got {type(action).__name__}: {exc}"
+        ) from exc
+    # Refused before any conversion: numpy would parse strings ("0.1" -> 0.1) and drop imaginary parts.
+    if a.dtype.kind not in _REAL_KINDS:
+        raise ActionError(
+            f"action must hold real numbers (an integer or floating-point dtype, e.g. float32); got dtype "
+            f"{a.dtype} ({_DTYPE_KINDS.get(a.dtype.kind, 'not a number')})"
+        )
     if a.shape != (ACTION_DIM,):
         raise ActionError(
             f"action must have shape ({ACTION_DIM},) (the unified action {', '.join(ACTION_NAMES)}); "
             f"got shape {a.shape}"
         )
+    a = a.astype(np.float64)  # a copy: the caller may clip it in place
     if not np.isfinite(a).all():
         bad = [ACTION_NAMES[i] for i in np.flatnonzero(~np.isfinite(a))]
         raise ActionError(f"action has non-finite values in {bad}; rejected before reaching the simulator")
+    return a
+
+
+def validate_action(action) -> np.ndarray:
+    """The unified action as every env takes it, else a clear ActionError before anything reaches
+    `data.ctrl` (MuJoCo would silently zero all controls on NaN): an integer or floating-point dtype (bool,
+    complex, str, bytes and object arrays are refused, naming the dtype, since numpy would parse strings and
+    truncate complex numbers), shape (ACTION_DIM,), finite. Returned clipped to the action bounds.
+    Navigation adds its own rule on dims 0-3 (`nav_command`).  -> (ACTION_DIM,) float64"""
+    a = _checked_action(action)
     # = np.clip(a, ACTION_LOW, ACTION_HIGH) at a third of its cost per call (every env step makes one)
     np.maximum(a, ACTION_LOW, out=a)
     return np.minimum(a, ACTION_HIGH, out=a)
+
+
+def nav_command(action) -> int:
+    """The navigation command a unified action selects: an index into NAV_COMMANDS, else a clear ActionError.
+
+    The rule: the action passes `validate_action`'s checks (real dtype, shape (ACTION_DIM,), finite), and
+    its dims 0-3 (p_forward, p_turn_left, p_turn_right, p_stop) are non-negative scores or probabilities
+    with ONE strictly largest value, whose command is executed. They need not sum to 1 nor stay at or
+    below 1: the largest is found on the values as given, before any clipping (clipping at 1 could tie
+    them). Refused, since any command would be a guess: all zeros (the manipulation no-op, which a bare
+    argmax reads as FORWARD), a tie for the largest (a two-hot), and any negative value (logits or a sign
+    error, not scores). Dims 4-10 are ignored. A one-hot over dims 0-3 (the expert's and the datasets'
+    labels) always passes."""
+    p = _checked_action(action)[NAV_SLICE].tolist()  # 4 floats: builtins beat numpy calls at this size
+    best = max(p)
+    if min(p) >= 0 and p.count(best) == 1:
+        return p.index(best)
+    names = ACTION_NAMES[NAV_SLICE]
+    given = ", ".join(f"{n}={v:g}" for n, v in zip(names, p, strict=True))
+    if min(p) < 0:
+        wrong = f"negative values in {[n for n, v in zip(names, p, strict=True) if v < 0]}"
+    elif best == 0:
+        wrong = "all are zero (as in a manipulation action)"
+    else:
+        wrong = f"{[n for n, v in zip(names, p, strict=True) if v == best]} tie for the largest"
+    raise ActionError(
+        f"navigation action dims 0-3 ({given}) select no command: {wrong}. They must be non-negative scores "
+        "or probabilities with one strictly largest value, whose command is executed (e.g. the one-hot "
+        "1, 0, 0, 0 for forward)"
+    )
+
+
+EPISODE_NOT_STARTED = "not started"  # an env's episode state before its first reset
+
+
+def episode_ended_error(ended: str, steps: int) -> EpisodeEndedError:
+    """What every env raises when `step` is called with no episode running: after a step returned
+    terminated or truncated (`ended` names which, at `steps`), or before the first reset (`ended` is
+    EPISODE_NOT_STARTED). The env raises it before touching anything, so the state and the metrics stay as the
+    last step left them: no metric changes after the end."""
+    if ended == EPISODE_NOT_STARTED:
+        when = "before the first reset()"
+    else:
+        when = f"after the episode was {ended} at step {steps}"
+    return EpisodeEndedError(
+        f"step() called {when}; nothing was moved and the metrics are unchanged. "
+        "Call reset() to start a new episode."
+    )
 
 
 def rot6d_from_matrix(R: np.ndarray) -> np.ndarray:

@@ -3,8 +3,13 @@
 Importing this module registers them (idempotently), so either `import onevla.sim.registration` before
 `gymnasium.make("OneVLA/WidowX-PutCarrotOnPlate-v0")`, or let gymnasium import it:
 `gymnasium.make("onevla.sim.registration:OneVLA/WidowX-PutCarrotOnPlate-v0")`.
+Keywords of `gymnasium.make` are fields of the env's config dataclass (`env_config` checks them).
 """
 
+import dataclasses
+import difflib
+
+from onevla.errors import ConfigError
 from onevla.sim.tasks import TASKS
 
 BRIDGE_ENTRY_POINT = "onevla.sim.bridge_env:BridgeEnv"
@@ -16,6 +21,22 @@ NAV_ENV_IDS = {"OneVLA/Nav-R2R-v0": "r2r", "OneVLA/Nav-RxR-v0": "rxr"}  # env id
 def bridge_env_ids() -> dict[str, str]:
     """Env id -> task name for the WidowX Bridge suite."""
     return {task.env_id("WidowX"): name for name, task in TASKS.items()}
+
+
+def env_config(config_cls: type, kwargs: dict):
+    """`config_cls(**kwargs)`, the config of an env built with `gymnasium.make(env_id, **kwargs)`; a keyword
+    that is not one of its fields is a ConfigError naming it and listing the valid fields (the dataclass
+    itself would raise a bare TypeError)."""
+    fields = [f.name for f in dataclasses.fields(config_cls)]
+    unknown = [key for key in kwargs if key not in fields]
+    if unknown:
+        close = {key: difflib.get_close_matches(key, fields, n=1) for key in unknown}
+        hints = "".join(f" ({key!r}: did you mean {match[0]!r}?)" for key, match in close.items() if match)
+        raise ConfigError(
+            f"unknown keyword{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for "
+            f"{config_cls.__name__}{hints}; valid fields: {', '.join(fields)}"
+        )
+    return config_cls(**kwargs)
 
 
 def register_envs() -> None:

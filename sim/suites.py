@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onevla.sim import contracts as C
-from onevla.sim.registration import NAV_ENV_IDS, bridge_env_ids
+from onevla.sim.registration import NAV_ENV_IDS, bridge_env_ids, env_config
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,7 @@ def _bridge_expert(env, noise_pos: float, noise_rot: float, p_random: float = 0.
 def _check_bridge_kwargs(kwargs: dict) -> None:
     from onevla.sim.bridge_env import BridgeEnvConfig
 
-    BridgeEnvConfig(**kwargs)
+    env_config(BridgeEnvConfig, kwargs)
 
 
 def _nav_expert(env, noise_pos: float = 0.0, noise_rot: float = 0.0, p_random: float = 0.0):
@@ -89,7 +89,7 @@ def _nav_native(step) -> np.ndarray:
 def _check_nav_kwargs(kwargs: dict) -> None:
     from onevla.sim.nav.nav_env import NavEnvConfig
 
-    NavEnvConfig(**kwargs)
+    env_config(NavEnvConfig, kwargs)
 
 
 def _nav_suite(name: str) -> Suite:

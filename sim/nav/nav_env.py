@@ -1,13 +1,21 @@
 """The navigation environment: the differential-drive base in a generated house, VLN-CE's discrete commands
 on the real dynamics, R2R- or RxR-style instructions, VLN-CE's metrics (DESIGN.md 3.2, 3.4).
 
-Each `step` takes the 11-dim unified action, executes argmax over dims 0-3 (FORWARD 0.25 m, TURN_LEFT,
-TURN_RIGHT by `turn_deg`, STOP; the manipulation dims are ignored) with the wheel-level controller of
-base_robot.py at 25 Hz on 200 Hz physics until the command is reached or stalls, lets the base come to rest,
-and renders the egocentric camera. STOP ends the episode (terminated). The episode is truncated at
-`max_steps` (VLN-CE's 500), or earlier under the options: the OneVLA release's early stop (STOP forced after
-`force_stop_after` steps, or after `stop_after_no_progress` steps without getting closer to the goal) and a
-cap relative to the reference path (`relative_cap`). Success and SPL are judged when the episode ends.
+Each `step` takes the 11-dim unified action and executes the command of its largest value among dims 0-3
+(FORWARD 0.25 m, TURN_LEFT, TURN_RIGHT by `turn_deg`, STOP; the manipulation dims are ignored) with the
+wheel-level controller of base_robot.py at 25 Hz on 200 Hz physics until the command is reached or stalls,
+lets the base come to rest, and renders the egocentric camera. STOP ends the episode (terminated). The
+episode is truncated at `max_steps` (VLN-CE's 500), or earlier under the options: the OneVLA release's
+early stop (STOP forced after `force_stop_after` steps, or after `stop_after_no_progress` steps without
+getting closer to the goal) and a cap relative to the reference path (`relative_cap`). Success and SPL are
+judged when the episode ends.
+
+What a navigation action must be (`contracts.nav_command`, checked before anything moves): finite, and dims
+0-3 non-negative scores or probabilities with one strictly largest value. All zeros (the manipulation
+no-op), a tie for the largest or a negative value is an ActionError naming the dims and their values, not a
+guessed command. The action space is the unified Box, so it also holds such actions; a sample from it ties
+with probability zero. Once a step has returned terminated or truncated, `step` raises EpisodeEndedError
+until `reset` (or `start_episode`): nothing moves and no metric changes after the end.
 """
 
 import math
@@ -28,6 +36,7 @@ from onevla.sim.nav.episodes import NavEpisode, sample_episode
 from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
 from onevla.sim.nav.scene import CEILING_GROUP, PHYSICS_DT
 from onevla.sim.nav.world import World, check_split, load_world
+from onevla.sim.registration import env_config
 
 CONTROL_DECIMATION = 8  # physics steps per wheel-controller update (25 Hz control on 200 Hz physics)
 SETTLE_MAX_STEPS = 40  # physics steps (0.2 s) at most for the base to come to rest after a command
@@ -109,19 +118,22 @@ class _Track:
     forced_stop: bool = False
     collisions: int = 0
     diverged: bool = False
+    ended: str | None = None  # "terminated" or "truncated" once a step returned it: step refuses until reset
     command: str | None = None
     dtw: M.DTWAccumulator | None = None
     reference: np.ndarray = field(default_factory=lambda: np.zeros((1, 2)))
 
 
 class NavEnv(gym.Env):
-    """Instruction-following navigation with the 11-dim unified action; manipulation dims are ignored."""
+    """Instruction-following navigation with the 11-dim unified action; manipulation dims are ignored.
+    Dims 0-3 must be non-negative with one strictly largest value, whose command runs (see the module
+    docstring and `contracts.nav_command`)."""
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 2}
     task_type = C.TASK_NAVI
 
     def __init__(self, **kwargs):
-        self.config = NavEnvConfig(**kwargs)
+        self.config = env_config(NavEnvConfig, kwargs)
         self.render_mode = self.config.render_mode
         self.commands = CommandConfig(turn_deg=float(self.config.turn_deg))
         self.controller = CommandController(self.commands)
@@ -132,7 +144,7 @@ class NavEnv(gym.Env):
         self.layout: NavTask | None = None
         self.episode_seed: int | None = None
         self._field: np.ndarray | None = None
-        self._track = _Track()
+        self._track = _Track(ended=C.EPISODE_NOT_STARTED)
         self.ctrl_log: list | None = (
             None  # when a list, each control update's wheel speeds are appended (bench)
         )
@@ -188,9 +200,10 @@ class NavEnv(gym.Env):
         return self._observation(), self._info()
 
     def step(self, action):
-        action = C.validate_action(action)
-        command = int(action[C.NAV_SLICE].argmax())
         track = self._track
+        if track.ended is not None:
+            raise C.episode_ended_error(track.ended, track.steps)
+        command = C.nav_command(action)  # the action's checks and the navigation rule, before anything moves
         track.command = C.NAV_COMMANDS[command]
         if command == C.NAV_STOP_INDEX:
             track.stopped = True
@@ -212,6 +225,8 @@ class NavEnv(gym.Env):
                 track.stopped = track.forced_stop = True
         terminated = track.stopped or track.diverged
         truncated = not terminated and track.steps >= track.cap
+        if terminated or truncated:
+            track.ended = "terminated" if terminated else "truncated"
         info = self._info(done=terminated or truncated)
         return self._observation(), float(info[C.INFO_SUCCESS]), terminated, truncated, info
 

@@ -107,3 +107,41 @@ def test_gripper_minus_one_closes_and_plus_one_opens(env, mani_action):
     assert u.data.ctrl[grip_ctrl] == pytest.approx(u.arm.finger_open)
     assert closed < open_start - 0.03  # [m] the pads travel 44 mm between open and closed
     assert reopened > closed + 0.03
+
+
+# One env of each suite: the dtype check is the unified action's, shared by every env.
+DTYPE_ENVS = {ENV_ID: READY, "OneVLA/Nav-R2R-v0": {"cameras": (C.CAM_EGO,)}}
+NON_REAL = {
+    "str": np.full(C.ACTION_DIM, "0.01"),  # numpy would parse it into 0.01
+    "bytes": np.full(C.ACTION_DIM, b"1"),
+    "complex": np.full(C.ACTION_DIM, 0.01 + 0.5j),  # numpy would drop the imaginary part
+    "object": np.array([0.01] * C.ACTION_DIM, dtype=object),
+    "bool": np.ones(C.ACTION_DIM, dtype=bool),  # refused too: a mask, not numbers
+}
+
+
+@pytest.mark.filterwarnings("error")  # a ComplexWarning means the action was truncated, not refused
+@pytest.mark.parametrize("kind", tuple(NON_REAL))
+@pytest.mark.parametrize("env_id", tuple(DTYPE_ENVS))
+def test_non_real_dtype_action_is_rejected_naming_the_dtype(shared_env, env_id, kind):
+    env = shared_env(env_id, **DTYPE_ENVS[env_id])
+    env.reset(seed=0)
+    before = env.unwrapped.physics_state()
+    action = NON_REAL[kind]
+    with pytest.raises(ActionError, match="real numbers") as exc:
+        env.step(action)
+    assert str(action.dtype) in str(exc.value)
+    np.testing.assert_array_equal(env.unwrapped.physics_state(), before)
+
+
+def test_ragged_action_is_an_action_error():
+    with pytest.raises(ActionError, match="array of 11 numbers"):
+        C.validate_action([[0.0] * 10, [0.0]])
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64, np.int8, np.int64, np.uint8])
+def test_integer_and_floating_actions_are_accepted_as_float64(dtype):
+    action = np.zeros(C.ACTION_DIM, dtype=dtype)
+    action[C.GRIPPER_INDEX] = 1
+    out = C.validate_action(action)
+    assert out.dtype == np.float64 and out[C.GRIPPER_INDEX] == 1.0

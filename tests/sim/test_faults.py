@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import onevla.sim.controller
+from onevla.errors import EpisodeEndedError
 from onevla.sim.suites import SUITES
 
 BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
@@ -55,9 +56,12 @@ def test_diverged_physics_ends_the_episode_as_failed_not_as_a_reset(shared_env, 
     assert info["failure_reason"] == "diverged"
     assert not info["success"] and not info["released_success"] and reward == 0.0
     assert info["elapsed_steps"] == 3 and info["episode_seed"] == 0
-    # The episode stays over: the next step is still the same diverged episode, counting on.
-    _, _, terminated, _, info = env.step(mani_action())
-    assert terminated and info["failure_reason"] == "diverged" and info["elapsed_steps"] == 4
+    # The episode stays over: a further step is refused and moves nothing, so it cannot look like a restart.
+    state = u.physics_state()
+    with pytest.raises(EpisodeEndedError, match=r"terminated at step 3.*reset\(\)"):
+        env.step(mani_action())
+    np.testing.assert_array_equal(u.physics_state(), state)
+    assert u._track.steps == 3 and u._track.diverged
 
 
 def test_unreachable_target_holds_command_and_never_makes_nan(shared_env, mani_action):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from onevla.errors import ActionError, ConfigError
+from onevla.errors import ActionError, ConfigError, EpisodeEndedError
 from onevla.sim import contracts as C
 from onevla.sim.nav.base_robot import CHASSIS_RADIUS
 from onevla.sim.nav.episodes import NavEpisode
@@ -233,3 +233,71 @@ def test_bad_config_value_is_a_config_error(field, value, valid):
     with pytest.raises(ConfigError) as exc:
         gym.make("OneVLA/Nav-R2R-v0", **{field: value})
     assert field in str(exc.value) and valid in str(exc.value)
+
+
+def _nav(p_forward, p_left, p_right, p_stop) -> np.ndarray:
+    """A unified action with these dims 0-3 and junk in the manipulation dims."""
+    return np.array([p_forward, p_left, p_right, p_stop, *[0.02] * 7], dtype=np.float32)
+
+
+@pytest.mark.parametrize(
+    ("action", "why"),
+    [(np.zeros(C.ACTION_DIM, np.float32), "all are zero"),  # the manipulation no-op: not FORWARD
+     (_nav(1, 1, 0, 0), "tie"), (_nav(0.25, 0.25, 0.25, 0.25), "tie"), (_nav(0, 0.3, 0, 0.3), "tie"),
+     (_nav(-0.5, 0, 0, 0.2), "negative"), (_nav(-1, -2, -3, -4), "negative")],
+    ids=["zeros", "two_hot", "uniform", "tie_turn_stop", "negative", "logits"],
+)  # fmt: skip
+def test_action_without_one_largest_nav_score_is_rejected_before_anything_moves(env, action, why):
+    env.reset(seed=1)
+    base = env.unwrapped
+    env.step(command(C.NAV_TURN_LEFT_INDEX))  # some history, so "unchanged" is not just the reset state
+    before, steps = base.physics_state(), base._track.steps
+    with pytest.raises(ActionError) as exc:
+        env.step(action)
+    message = str(exc.value)
+    assert why in message and "one strictly largest" in message and "non-negative" in message
+    given = zip(C.ACTION_NAMES[C.NAV_SLICE], action[C.NAV_SLICE].tolist(), strict=True)
+    assert all(f"{name}={value:g}" in message for name, value in given)  # the dims and their values
+    assert np.array_equal(before, base.physics_state()) and base._track.steps == steps
+
+
+def test_nav_scores_run_their_largest_as_given_not_after_clipping(env):
+    """Scores above 1 are not clipped into a tie first: (2, 3, 0, 0) turns left (clipped, it was FORWARD)."""
+    env.reset(seed=0)
+    *_, info = env.step(_nav(2, 3, 0, 0))
+    assert info[C.INFO_COMMAND] == "turn_left"
+
+
+def test_every_nav_action_producer_satisfies_the_rule(env):
+    """The expert's one-hots (its DART-style random commands too), an integer one-hot, and samples of the
+    action space all select a command; so the env never refuses them."""
+    from onevla.sim.nav.expert import NavExpert, NavExpertConfig, one_hot
+
+    for k in range(len(C.NAV_COMMANDS)):
+        assert C.nav_command(one_hot(k)) == k
+        assert C.nav_command(one_hot(k).astype(np.int64)) == k
+    env.reset(seed=2)
+    expert = NavExpert(env.unwrapped, NavExpertConfig(p_random=0.5))
+    expert.reset(2)
+    steps = [expert.act() for _ in range(20)]
+    assert all(C.nav_command(s.action) == int(s.action.argmax()) for s in steps)
+    assert any(not np.array_equal(s.action, s.label) for s in steps)  # random commands were among them
+    space = env.action_space
+    space.seed(0)
+    assert all(C.nav_command(a) == int(a[C.NAV_SLICE].argmax()) for a in (space.sample() for _ in range(200)))
+
+
+def test_step_after_stop_raises_and_leaves_state_and_metrics_untouched(env):
+    env.reset(seed=3)
+    base = env.unwrapped
+    env.step(command(C.NAV_FORWARD_INDEX))
+    *_, terminated, _, info = env.step(command(C.NAV_STOP_INDEX))
+    assert terminated
+    before = base.physics_state()
+    for action in (command(C.NAV_FORWARD_INDEX), command(C.NAV_STOP_INDEX)):
+        with pytest.raises(EpisodeEndedError, match=r"terminated at step 2.*reset\(\)"):
+            env.step(action)
+    assert np.array_equal(before, base.physics_state())
+    assert base._info(done=True) == info  # the metrics are those of the end
+    env.reset(seed=3)
+    env.step(command(C.NAV_FORWARD_INDEX))  # a reset starts a new episode that steps again

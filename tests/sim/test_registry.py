@@ -1,11 +1,19 @@
-"""The registry and the env config: every id passes gymnasium's checker; bad settings fail at construction."""
+"""The registry and the env config: every id passes gymnasium's checker; bad settings (unknown keywords too)
+fail at construction; no id steps on after its episode has ended."""
+
+import copy
+import dataclasses
 
 import gymnasium as gym
+import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from onevla.errors import ConfigError
-from onevla.sim.bridge_env import BridgeEnv
+from onevla.errors import ConfigError, EpisodeEndedError
+from onevla.sim import contracts as C
+from onevla.sim.bridge_env import BridgeEnv, BridgeEnvConfig
+from onevla.sim.nav.nav_env import NavEnvConfig
+from onevla.sim.registration import NAV_ENV_IDS
 from onevla.sim.suites import SUITES
 from onevla.sim.tasks import TASKS
 
@@ -62,3 +70,65 @@ def test_episode_truncates_exactly_at_max_steps(make_env, mani_action):
         assert not terminated
         assert truncated == (step == 5), step
         assert info["elapsed_steps"] == step
+
+
+ALL_ENV_IDS = (*BRIDGE_ENV_IDS, *NAV_ENV_IDS)
+FIELDS = {**{e: BridgeEnvConfig for e in BRIDGE_ENV_IDS}, **{e: NavEnvConfig for e in NAV_ENV_IDS}}
+
+
+def _small(env_id: str) -> dict:
+    """Fast keyword arguments valid for `env_id` (the navigation envs have only the ego camera)."""
+    return {"cameras": (C.CAM_EGO,)} if env_id in NAV_ENV_IDS else {}
+
+
+def _valid_action(env_id: str) -> np.ndarray:
+    """An action every env of the id's suite takes: FORWARD for navigation, a small dx for manipulation."""
+    a = np.zeros(C.ACTION_DIM, dtype=np.float32)
+    if env_id in NAV_ENV_IDS:
+        a[C.NAV_FORWARD_INDEX] = 1.0
+    else:
+        a[C.ACTION_NAMES.index("dx")] = 0.01
+    a[C.GRIPPER_INDEX] = C.GRIPPER_OPEN
+    return a
+
+
+def _episode_snapshot(u) -> tuple:
+    """The physics state and every per-episode quantity the metrics come from."""
+    track = {k: (vars(v).copy() if hasattr(v, "__dict__") else v) for k, v in vars(u._track).items()}
+    return u.physics_state(), copy.deepcopy(track)
+
+
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
+def test_unknown_make_keyword_is_a_config_error_listing_the_valid_fields(env_id):
+    with pytest.raises(ConfigError) as exc:
+        gym.make(env_id, imagesize=64)
+    message = str(exc.value)
+    assert "'imagesize'" in message and "image_size" in message
+    assert all(f.name in message for f in dataclasses.fields(FIELDS[env_id]))
+
+
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
+def test_step_after_the_episode_ended_raises_and_changes_nothing(make_env, env_id):
+    """Truncated at max_steps=2, the env refuses further steps: nothing moves, no metric changes, until a
+    reset starts the next episode."""
+    env = make_env(env_id, max_steps=2, **_small(env_id))
+    u = env.unwrapped
+    env.reset(seed=0)
+    for _ in range(2):
+        *_, terminated, truncated, info = env.step(_valid_action(env_id))
+    assert truncated and not terminated and info[C.INFO_ELAPSED_STEPS] == 2
+    before = _episode_snapshot(u)
+    with pytest.raises(EpisodeEndedError, match=r"truncated at step 2.*reset\(\)") as exc:
+        env.step(_valid_action(env_id))
+    assert isinstance(exc.value, RuntimeError)
+    np.testing.assert_equal(_episode_snapshot(u), before)
+    env.reset(seed=0)
+    *_, info = env.step(_valid_action(env_id))
+    assert info[C.INFO_ELAPSED_STEPS] == 1
+
+
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
+def test_step_before_the_first_reset_is_a_clear_error(make_env, env_id):
+    u = make_env(env_id, **_small(env_id)).unwrapped  # unwrapped: gym.make's order wrapper checks this too
+    with pytest.raises(EpisodeEndedError, match=r"before the first reset\(\)"):
+        u.step(_valid_action(env_id))

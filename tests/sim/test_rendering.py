@@ -1,14 +1,18 @@
 """Choosing the GL backend in a fresh process (mujoco reads MUJOCO_GL once, at its first import): a working
-one when unset, a clear error when unusable, never a hang (the subprocess timeout proves it)."""
+one when unset, a clear error when unusable, never a hang (the subprocess timeout proves it). A stale
+DISPLAY (set, with no X server behind it) falls back to a headless backend; probing it is bounded."""
 
 import json
 import os
+import socket
 import subprocess
 import sys
+import time
 
 import pytest
 
-from onevla.sim.gl import VALID_BACKENDS, has_library
+from onevla.sim import gl
+from onevla.sim.gl import HEADLESS_BACKENDS, VALID_BACKENDS, has_library, x_display_answers
 
 TIMEOUT = 120  # [s] a hung backend fails the test instead of the run
 
@@ -27,15 +31,18 @@ except Exception as exc:
 """
 
 
-def _run_fresh(mujoco_gl: str | None) -> dict:
+def _run_fresh(mujoco_gl: str | None, display: str | None = None) -> dict:
+    """The script's result in a fresh process, with its stderr under "stderr"."""
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
     if mujoco_gl is not None:
         env["MUJOCO_GL"] = mujoco_gl
+    if display is not None:
+        env["DISPLAY"] = display
     done = subprocess.run(
         [sys.executable, "-c", _SCRIPT], env=env, capture_output=True, text=True, timeout=TIMEOUT, check=False
     )
     assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return {**json.loads(done.stdout.strip().splitlines()[-1]), "stderr": done.stderr}
 
 
 def test_unset_mujoco_gl_on_headless_machine_picks_a_working_backend():
@@ -77,3 +84,68 @@ def test_a_model_can_share_the_process_with_the_renderer():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_stale_display_falls_back_to_a_headless_backend_with_a_warning():
+    """DISPLAY names a display no X server serves (as after the desktop session that set it has gone): the
+    env still renders, offscreen, and a warning names the variable."""
+    display = next(f":{n}" for n in range(99, 200) if not x_display_answers(f":{n}"))
+    result = _run_fresh(None, display=display)
+    assert "error" not in result, result
+    assert result["backend"] in HEADLESS_BACKENDS
+    assert result["mean"] > 20 and result["std"] > 5
+    assert f"DISPLAY={display!r}" in result["stderr"] and "RuntimeWarning" in result["stderr"]
+
+
+def _unix_socket(path) -> socket.socket:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.bind(str(path))
+    return sock
+
+
+def test_display_probe_tells_a_listening_x_socket_from_a_missing_or_dead_one(tmp_path, monkeypatch):
+    monkeypatch.setattr(gl, "X_SOCKET_DIR", str(tmp_path))
+    assert not x_display_answers(":7")  # no socket at all
+    _unix_socket(tmp_path / "X7").close()  # a socket file left behind by a server that has gone
+    assert (tmp_path / "X7").exists() and not x_display_answers(":7")
+    with _unix_socket(tmp_path / "X8") as server:
+        server.listen(1)
+        assert x_display_answers(":8") and x_display_answers("unix:8.0")
+    assert not x_display_answers("garbage") and not x_display_answers(":x")
+    assert x_display_answers("otherhost:0")  # another host is trusted: probing it would need DNS
+
+
+def test_display_probe_never_hangs_on_a_server_that_does_not_accept(tmp_path, monkeypatch):
+    """A listening socket whose backlog is full blocks a plain connect forever; the probe gives up."""
+    monkeypatch.setattr(gl, "X_SOCKET_DIR", str(tmp_path))
+    with _unix_socket(tmp_path / "X9") as server:
+        server.listen(0)
+        waiting = []
+        try:
+            while True:  # fill the backlog: the next connect would block
+                client = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                client.setblocking(False)
+                waiting.append(client)
+                client.connect(str(tmp_path / "X9"))
+        except BlockingIOError:
+            pass
+        t0 = time.monotonic()
+        assert not x_display_answers(":9", timeout=0.2)
+        assert time.monotonic() - t0 < 2.0
+        for client in waiting:
+            client.close()
+
+
+def test_display_probe_tries_localhost_displays_on_their_tcp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as server:
+        for number in range(40, 90):
+            try:
+                server.bind(("127.0.0.1", gl.X_TCP_PORT + number))
+                break
+            except OSError:
+                continue
+        else:
+            pytest.skip("no free TCP port in 6040-6089 to stand in for an X server")
+        server.listen(1)
+        assert x_display_answers(f"localhost:{number}.0") and x_display_answers(f"127.0.0.1:{number}")
+    assert not x_display_answers(f"localhost:{number}")

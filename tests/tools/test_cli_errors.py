@@ -1,4 +1,4 @@
-"""The command line's answer to a user's mistake: one line on stderr naming it, exit status 2, no traceback."""
+"""The command line's answer to a user's mistake: one line on stderr naming it, exit 2, no traceback."""
 
 import pytest
 
