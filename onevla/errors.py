@@ -10,7 +10,8 @@ class ConfigError(OneVLAError, ValueError):
 
 
 class ActionError(OneVLAError, ValueError):
-    """An action has the wrong shape or non-finite values; rejected before it reaches the simulator."""
+    """An action has the wrong dtype, shape or non-finite values, or (navigation) selects no command;
+    rejected before it reaches the simulator."""
 
 
 class EpisodeEndedError(OneVLAError, RuntimeError):
