@@ -98,19 +98,18 @@ def run_item(item: Item) -> tuple[Item, dict]:
 
 
 def write_media(out: Path, env, item: Item, states: list) -> None:
-    """The episode as a self-contained meshcat page: out/media/<policy>/<task>-seed<seed>.html."""
+    """The episode as a self-contained meshcat page: out/media/<policy>/<task>-seed<seed>.html (a
+    navigation page adds the house from above, the paths and the egocentric frames)."""
     import numpy as np
 
-    from onevla.sim.meshcat_scene import export_html
+    from onevla.sim.meshcat_scene import export_episode
     from onevla.sim.suites import task_name
 
-    base = env.unwrapped
     label = item.policy.replace(":", "_").replace("/", "_")
     path = out / "media" / label / f"{task_name(item.env_id)}-seed{item.seed}.html"
     path.parent.mkdir(parents=True, exist_ok=True)
     title = f"{item.env_id} seed {item.seed} ({item.policy})"
-    export_html(base.model, np.stack(states), path, fps=env.metadata["render_fps"], title=title,
-                instruction=base.layout.instruction)  # fmt: skip
+    export_episode(env, np.stack(states), path, fps=env.metadata["render_fps"], title=title)
 
 
 def close() -> None:

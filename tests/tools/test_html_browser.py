@@ -1,5 +1,6 @@
 """An exported episode page draws the scene in a real headless Chromium (software WebGL), offline, and the
-picture changes with the animation time (the page's `#t=SECONDS` pauses it there)."""
+picture changes with the animation time (the page's `#t=SECONDS` pauses it there); a navigation page shows,
+beside the scene, the egocentric frame of that time."""
 
 import shutil
 import subprocess
@@ -9,9 +10,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from onevla.sim import meshcat_scene as ms
 from onevla.tools.view import ViewConfig, view_main
 
 CHROMIUM = "/usr/bin/chromium"
+WIDTH, HEIGHT = 640, 480  # [px] the window
 pytestmark = pytest.mark.browser
 
 # DESIGN.md 4: WebGL in headless Chromium needs --no-sandbox and --enable-unsafe-swiftshader; the rest keeps
@@ -29,7 +32,7 @@ FLAGS = (
     # No name resolves and no proxy answers: the page must draw with the network out of reach.
     "--host-resolver-rules=MAP * ~NOTFOUND",
     "--proxy-server=127.0.0.1:9",
-    "--window-size=640,480",
+    f"--window-size={WIDTH},{HEIGHT}",
     "--virtual-time-budget=3000",
 )
 
@@ -54,3 +57,33 @@ def test_exported_episode_renders_and_moves_in_headless_chromium(tmp_path):
     assert changed.sum() > 200, "the picture at 7.8 s equals the one at 0 s: the animation did not move"
     shutil.rmtree(tmp_path / "start.profile", ignore_errors=True)
     shutil.rmtree(tmp_path / "end.profile", ignore_errors=True)
+
+
+def _blocks(image: np.ndarray, n: int = 12) -> np.ndarray:
+    """The image as n x n block means (what survives the browser's and PIL's different scaling)."""
+    return np.asarray(Image.fromarray(image.astype(np.uint8)).resize((n, n), Image.BOX), dtype=float)
+
+
+@pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is not installed (Debian's chromium)")
+def test_navigation_page_shows_the_egocentric_frame_of_the_animation_time(tmp_path):
+    import io
+
+    page = tmp_path / "nav.html"
+    view_main(ViewConfig(task="Nav-R2R", steps=12, html=str(page), ego_size=56))
+    frames = [
+        np.asarray(Image.open(io.BytesIO(f)).convert("RGB")) for f in ms.decode_ego_frames(page.read_text())
+    ]
+    side = round(WIDTH * float(ms.EGO_PANEL_WIDTH.removesuffix("vw")) / 100)  # [px] the panel's square image
+    inset = side // 10  # [px] away from the image's edges
+    shots = {t: _screenshot(page, t, tmp_path / f"t{t}.png") for t in (0.0, 6.0)}  # frames 0 and 12 at 2 Hz
+    for t, shot in shots.items():
+        assert shot[20:-20, : WIDTH - side - 20].std() > 10, "the 3-D scene did not draw"
+        shown = _blocks(shot[inset : side - inset, WIDTH - side + inset : WIDTH - inset])
+        errors = []
+        for frame in frames:
+            scaled = np.asarray(Image.fromarray(frame).resize((side, side), Image.BILINEAR))
+            errors.append(np.abs(shown - _blocks(scaled[inset:-inset, inset:-inset])).mean())
+        k = round(t * 2)  # the frame of time t (the env's 2 Hz): what the panel must show, no other
+        assert errors[k] < 3 and errors[k] == min(errors), f"t={t} s: frame errors {np.round(errors, 1)}"
+    for t in shots:
+        shutil.rmtree(tmp_path / f"t{t}.profile", ignore_errors=True)
