@@ -210,11 +210,12 @@ class NavEnv(gym.Env):
         else:
             self._execute(command)
         track.steps += 1
-        x, y, _ = self.pose()
-        xy = (x, y)
-        track.path_length += math.hypot(x - track.last_xy[0], y - track.last_xy[1])
-        track.last_xy = xy
-        self._update_metrics(xy)
+        if not track.diverged:  # a blown-up state's pose means nothing: metrics keep the last sane one's
+            x, y, _ = self.pose()
+            xy = (x, y)
+            track.path_length += math.hypot(x - track.last_xy[0], y - track.last_xy[1])
+            track.last_xy = xy
+            self._update_metrics(xy)
         if not track.stopped:
             cfg = self.config
             no_progress = cfg.stop_after_no_progress is not None and (

@@ -95,6 +95,8 @@ class NavGrid:
         """Geodesic distance [m] from a point to the goal of `field`: the best neighbouring cell's distance
         plus the straight line to its centre (a wider search when the point is off the navigable cells)."""
         x, y = float(xy[0]), float(xy[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return math.inf
         j = math.floor((x - self.origin[0]) / self.res)
         i = math.floor((y - self.origin[1]) / self.res)
         H, W = field.shape
@@ -112,6 +114,8 @@ class NavGrid:
         for r in (1, 3, 6):
             i0, i1 = max(i - r, 0), min(i + r + 1, field.shape[0])
             j0, j1 = max(j - r, 0), min(j + r + 1, field.shape[1])
+            if i0 >= i1 or j0 >= j1:  # more than r cells off the grid (a negative end would wrap around)
+                continue
             block = field[i0:i1, j0:j1]
             if np.isfinite(block).any():
                 ii, jj = np.mgrid[i0:i1, j0:j1]

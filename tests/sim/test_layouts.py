@@ -5,9 +5,12 @@ import itertools
 import numpy as np
 import pytest
 
+from onevla.errors import SceneError
+from onevla.sim import layouts
 from onevla.sim.layouts import (
     FOOTPRINT_MARGIN,
     GRID_HALF,
+    MAX_TRIES,
     N_BENCHMARK,
     TARGET_HALF,
     TRAIN_HALF,
@@ -133,3 +136,16 @@ def test_where_the_target_stands_says_nothing_about_which_way_the_source_is(task
         assert abs(np.corrcoef(u_src[:, axis], u_tgt[:, axis])[0, 1]) < 0.15, axis
     # Sources still reach the benchmark's corners (both offsets at least 6 cm) in a share of the layouts.
     assert np.mean(np.min(np.abs(np.array(src) - WORKSPACE_CENTER), axis=1) >= 0.06) > 0.03
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_layout_with_no_room_for_source_and_target_is_a_scene_error_naming_the_task(monkeypatch, task_name):
+    """With both placement squares shrunk to the centre, the source always lands on the target: every one of
+    the MAX_TRIES draws overlaps, and the sampler says so instead of returning an overlapping layout."""
+    monkeypatch.setattr(layouts, "TRAIN_HALF", 0.0)
+    monkeypatch.setattr(layouts, "TARGET_HALF", 0.0)
+    with pytest.raises(SceneError) as exc:
+        sample_layout(TASKS[task_name], "none", np.random.default_rng(0))
+    message = str(exc.value)
+    assert "no non-overlapping layout" in message
+    assert task_name in message and f"in {MAX_TRIES} draws" in message

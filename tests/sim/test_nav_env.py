@@ -301,3 +301,43 @@ def test_step_after_stop_raises_and_leaves_state_and_metrics_untouched(env):
     assert base._info(done=True) == info  # the metrics are those of the end
     env.reset(seed=3)
     env.step(command(C.NAV_FORWARD_INDEX))  # a reset starts a new episode that steps again
+
+
+@pytest.mark.parametrize("blow_up", ["velocity", "nan_position"])
+def test_navigation_divergence_ends_the_episode_as_failed_and_later_steps_raise(make_env, blow_up):
+    """A blown-up physics step (the base flung at 1e6 m/s, or a NaN in its position; MuJoCo resets its data
+    and counts a warning) ends the episode: terminated, not truncated, failed as diverged, never a success,
+    its metrics those of the last sane pose (the reset base lands anywhere, even off the house's grid);
+    after it `step` raises and moves nothing."""
+    env = make_env("OneVLA/Nav-R2R-v0", cameras=(C.CAM_EGO,))
+    forward = np.zeros(C.ACTION_DIM, dtype=np.float32)
+    forward[C.NAV_FORWARD_INDEX] = 1.0  # one-hot on the navigation dims 0-3
+    env.reset(seed=0)
+    *_, terminated, truncated, sane = env.step(forward)
+    assert not terminated and not truncated and sane[C.INFO_FAILURE_REASON] is None
+    base = env.unwrapped
+    if blow_up == "velocity":
+        dof = base.model.joint("base_free").dofadr[0]
+        base.data.qvel[dof : dof + 6] = 1e6  # the base's free-joint velocities: far beyond anything stable
+    else:
+        base.data.qpos[base.model.joint("base_free").qposadr[0]] = np.nan
+    _, reward, terminated, truncated, info = env.step(forward)
+    assert terminated and not truncated
+    assert info[C.INFO_FAILURE_REASON] == C.FAIL_DIVERGED
+    assert not info[C.INFO_SUCCESS] and reward == 0.0 and info[C.INFO_SDTW] == 0.0
+    assert info[C.INFO_ELAPSED_STEPS] == 2
+    for key in (C.INFO_PATH_LENGTH, C.INFO_DISTANCE_TO_GOAL, C.INFO_ORACLE_SUCCESS, C.INFO_NDTW):
+        assert info[key] == sane[key], key
+    before = base.physics_state()
+    with pytest.raises(EpisodeEndedError, match=r"terminated at step 2.*reset\(\)"):
+        env.step(forward)
+    assert np.array_equal(before, base.physics_state(), equal_nan=True)
+
+
+@pytest.mark.parametrize("xy", [(-1.0, -1.0), (-0.5, 0.3), (-13.5, 2.07), (1e9, 1e9), (np.nan, 0.0)])
+def test_geodesic_of_a_point_off_the_grid_is_a_number_not_an_error(make_env, xy):
+    env = make_env("OneVLA/Nav-R2R-v0", cameras=(C.CAM_EGO,))
+    env.reset(seed=0)
+    base = env.unwrapped
+    distance = base.distance_to_goal(xy)
+    assert distance > 0 and (np.isfinite(distance) or distance == np.inf)

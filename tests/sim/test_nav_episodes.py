@@ -9,8 +9,16 @@ import pytest
 
 from onevla.assets.furniture import FURNITURE
 from onevla.assets.rooms import ROOM_TYPES
+from onevla.errors import SceneError
+from onevla.sim.nav import episodes as episodes_module
 from onevla.sim.nav.base_robot import CHASSIS_RADIUS
-from onevla.sim.nav.episodes import MAX_GEODESIC, MIN_GEODESIC, footprint_distance, sample_episode
+from onevla.sim.nav.episodes import (
+    MAX_ATTEMPTS,
+    MAX_GEODESIC,
+    MIN_GEODESIC,
+    footprint_distance,
+    sample_episode,
+)
 from onevla.sim.nav.instructions import NEAR_PATH, STYLES, write_instruction
 from onevla.sim.nav.metrics import path_length, resample
 
@@ -108,3 +116,40 @@ def test_wording_varies_across_episodes(episodes):
     stops = {t.split(".")[-2].split()[0] for t in r2r if t.count(".") >= 1}
     assert len(set(r2r)) == len(r2r)
     assert len(openings) >= 5 and len(stops) >= 3
+
+
+def test_a_rejected_draw_is_redrawn_and_the_redraw_is_recorded(monkeypatch):
+    """The first candidate is rejected (a SceneError from the draw); the sampler draws again, the episode
+    records one redraw, and it is a valid one: start and goal joined by a collision-free reference path of
+    geodesic length within the bounds."""
+    real_draw, attempts = episodes_module._draw, []
+
+    def first_rejected(world, split, seed, house_index, attempt, rng):
+        attempts.append(attempt)
+        if len(attempts) == 1:
+            raise SceneError("rejected by the test")
+        return real_draw(world, split, seed, house_index, attempt, rng)
+
+    monkeypatch.setattr(episodes_module, "_draw", first_rejected)
+    world, ep = sample_episode("val_unseen", 0)
+    assert attempts == [0, 1] and ep.attempt == 1 and ep.to_dict()["attempt"] == 1
+    assert ep.split == "val_unseen" and ep.seed == 0
+    assert np.allclose(ep.reference_path[0], ep.start[:2]) and np.allclose(ep.reference_path[-1], ep.goal)
+    assert MIN_GEODESIC <= ep.reference_length <= MAX_GEODESIC
+    assert np.all(world.grid.clearance_at(resample(ep.reference_path, 0.05)) >= CHASSIS_RADIUS)
+
+
+def test_sampler_that_never_finds_a_valid_draw_names_the_seed_and_the_draws(monkeypatch):
+    calls = []
+
+    def always_rejected(world, split, seed, house_index, attempt, rng):
+        calls.append(attempt)
+        raise SceneError(f"rejected draw {attempt}")
+
+    monkeypatch.setattr(episodes_module, "_draw", always_rejected)
+    with pytest.raises(SceneError) as exc:
+        sample_episode("train", 7)
+    message = str(exc.value)
+    assert calls == list(range(MAX_ATTEMPTS))
+    assert "train seed 7" in message and f"after {MAX_ATTEMPTS} draws" in message
+    assert f"rejected draw {MAX_ATTEMPTS - 1}" in message  # the last reasons are kept
