@@ -82,6 +82,7 @@ def test_killing_the_parent_stops_its_workers_and_keeps_what_was_committed(tmp_p
             assert time.monotonic() < deadline, "the workers did not start and commit an episode in time"
             time.sleep(0.2)
         workers = _children(parent.pid)
+        n_committed = committed(out)
         parent.send_signal(sig)
         assert parent.wait(timeout=60) == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
         deadline = time.monotonic() + 20
@@ -91,13 +92,19 @@ def test_killing_the_parent_stops_its_workers_and_keeps_what_was_committed(tmp_p
     finally:
         if parent.poll() is None:
             parent.kill()
+    assert committed(out) >= n_committed  # nothing committed was lost
     if verb == "eval":
-        rows = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
-        assert rows and all(r["policy"] == "random" for r in rows)
+        from onevla.eval.report import EpisodeLog
+
+        finished = EpisodeLog(out / "episodes.jsonl").finished()  # what a rerun would keep
+        assert (
+            len(finished) >= n_committed - 1
+        )  # SIGKILL may cut the line being written, never an earlier one
+        assert all(key[0] == "random" for key in finished)
     else:
         from onevla.sim.data.reader import DatasetReader
 
-        assert DatasetReader(out).num_episodes >= 1
+        assert DatasetReader(out).num_episodes == committed(out)
 
 
 def test_stop_on_sigterm_raises_terminated_in_the_main_thread_and_restores_the_handler():
