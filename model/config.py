@@ -15,9 +15,13 @@ every preset, so the ViT comparison can be rerun with `vision.tower=qwen_vit`.
 """
 
 import dataclasses
+import json
+import math
+import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 
-from onevla.errors import ConfigError
+from onevla.errors import CheckpointError, ConfigError
 from onevla.model.action_head import ActionHeadConfig
 from onevla.model.tokenizer import BUILTIN
 
@@ -29,7 +33,10 @@ TASKS = ("navi", "mani")  # the task-type strings of observations (DESIGN.md 3.2
 
 @dataclass(frozen=True)
 class BackboneConfig:
-    """The Qwen2.5-VL language model (and, for the ViT tower, its vision encoder sizes when from scratch)."""
+    """The Qwen2.5-VL language model (and, for the ViT tower, its vision encoder sizes when from scratch).
+
+    The sizes build a scratch backbone; a pretrained one has its own, which the model records here, so a
+    saved config.json always describes the backbone in qwen2_5_vl_config.json (see modeling.QWEN_FIELDS)."""
 
     source: str = "scratch"  # scratch: random init from the sizes below; pretrained: from_pretrained(path)
     path: str = ""  # local directory of a Qwen2.5-VL checkpoint (source=pretrained); nothing downloads
@@ -229,21 +236,94 @@ _SECTIONS = {"backbone": BackboneConfig, "vision": VisionConfig, "head": ActionH
 
 
 def config_from_dict(values: dict) -> OneVLAConfig:
-    """A config from nested plain values (config.json, a preset plus overrides); unknown keys are errors."""
+    """A config from nested plain values (config.json, a preset plus overrides). Unknown keys are errors, and
+    so is a value of the wrong type (a string where a number belongs, a float for an int, a number for a
+    bool): the error names the field, the value and the type the field takes. JSON lists become tuples and
+    an int is taken for a float field."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"a OneVLA config must be an object of fields; got {values!r}")
     values = dict(values)
     kwargs = {}
     for key, cls in _SECTIONS.items():
-        section = dict(values.pop(key, {}) or {})
-        names = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = set(section) - set(names)
-        if unknown:
-            raise ConfigError(f"unknown {key} fields {sorted(unknown)}; valid: {', '.join(names)}")
-        kwargs[key] = cls(**{k: _tuple_if_list(v) for k, v in section.items()})
-    names = {f.name for f in dataclasses.fields(OneVLAConfig)}
-    unknown = set(values) - names
+        section = values.pop(key, None) or {}
+        if not isinstance(section, dict):
+            raise ConfigError(f"{key} must be an object of {cls.__name__} fields; got {section!r}")
+        kwargs[key] = cls(**_typed_fields(key, cls, section))
+    return OneVLAConfig(**kwargs, **_typed_fields("config", OneVLAConfig, values))
+
+
+def _typed_fields(where: str, cls, values: dict) -> dict:
+    """`values` for dataclass `cls`, each checked against its field's annotation (unknown names refused)."""
+    hints = typing.get_type_hints(cls)
+    unknown = set(values) - set(hints)
     if unknown:
-        raise ConfigError(f"unknown config fields {sorted(unknown)}; valid: {', '.join(sorted(names))}")
-    return OneVLAConfig(**kwargs, **{k: _tuple_if_list(v) for k, v in values.items()})
+        raise ConfigError(f"unknown {where} fields {sorted(unknown)}; valid: {', '.join(hints)}")
+    prefix = "" if where == "config" else f"{where}."
+    return {name: _typed(prefix + name, value, hints[name]) for name, value in values.items()}
+
+
+def _typed(name: str, value, kind):
+    """`value` if it has the annotated type `kind` (tuples from lists, floats from ints), else a ConfigError
+    naming the field, the value and the expected type."""
+    if typing.get_origin(kind) is tuple:
+        args = typing.get_args(kind)
+        if not isinstance(value, list | tuple):
+            raise _type_error(name, value, kind)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        elif len(value) != len(args):
+            raise _type_error(name, value, kind)
+        return tuple(_typed(f"{name}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise _type_error(name, value, kind)
+        return float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _type_error(name, value, kind)
+        return value
+    if kind in (str, bool) and not isinstance(value, kind):
+        raise _type_error(name, value, kind)
+    return value
+
+
+# annotation -> (one value, several values), as the type errors name them
+_TYPE_NAMES = {int: ("an int", "ints"), float: ("a finite number", "finite numbers"),
+               str: ("a string", "strings"), bool: ("true or false", "bools")}  # fmt: skip
+
+
+def _type_name(kind) -> str:
+    """How a message names an annotation: "an int", "a list of 3 ints" (the config's tuples hold one type)."""
+    if typing.get_origin(kind) is tuple:
+        args = typing.get_args(kind)
+        count = "" if args[-1] is Ellipsis else f"{len(args)} "
+        return f"a list of {count}{_TYPE_NAMES.get(args[0], ('', str(args[0])))[1]}"
+    return _TYPE_NAMES.get(kind, (f"a {kind}",))[0]
+
+
+def _type_error(name: str, value, kind) -> ConfigError:
+    return ConfigError(f"{name} must be {_type_name(kind)}; got {value!r} ({type(value).__name__})")
+
+
+def read_checkpoint_json(path: str | Path) -> dict:
+    """The JSON object a checkpoint file holds (config.json, normalizer.json, train_state.json, ...); a
+    CheckpointError naming the file when it is missing, unreadable, cut short or not an object."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path} is missing; a complete checkpoint has it")
+    try:
+        values = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(
+            f"{path} is not valid JSON ({e.msg} at line {e.lineno} column {e.colno}): the file was cut short "
+            "or damaged; restore it, or use another checkpoint"
+        ) from e
+    except (OSError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{path} cannot be read as JSON text: {e}") from e
+    if not isinstance(values, dict):
+        kind = type(values).__name__
+        raise CheckpointError(f"{path} must hold a JSON object; it holds a {kind}: {str(values)[:80]}")
+    return values
 
 
 def config_to_dict(config: OneVLAConfig) -> dict:
@@ -266,7 +346,3 @@ def make_config(preset: str, **overrides) -> OneVLAConfig:
     if preset == "paper" and not merged["backbone"].get("tokenizer"):
         merged["backbone"]["tokenizer"] = merged["backbone"]["path"]
     return config_from_dict(merged)
-
-
-def _tuple_if_list(value):
-    return tuple(value) if isinstance(value, list) else value

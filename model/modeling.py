@@ -24,6 +24,7 @@ Actions in and out of the verbs are in env units: the processor normalises targe
 unnormalises its output (unclipped; the policy clips to the action bounds).
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -32,11 +33,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from onevla.errors import ConfigError
+from onevla.errors import CheckpointError, ConfigError
 from onevla.model import batch as B
 from onevla.model.action_head import FlowMatchingActionHead
 from onevla.model.backbone import build_vlm
-from onevla.model.config import LossConfig, OneVLAConfig, config_from_dict, config_to_dict
+from onevla.model.config import (
+    LossConfig,
+    OneVLAConfig,
+    config_from_dict,
+    config_to_dict,
+    read_checkpoint_json,
+)
 from onevla.model.processor import OneVLAProcessor, Sample
 from onevla.model.tokenizer import ACTION_START, TEXT_END, TEXT_START
 from onevla.model.vision import MERGE, CNNTower, cell_centres
@@ -46,13 +53,37 @@ QWEN_CONFIG_FILE = "qwen2_5_vl_config.json"  # the backbone's architecture, to r
 WEIGHTS_FILE = "model.safetensors"
 MODEL_TYPE = "onevla"
 
+# Where the Qwen2.5-VL config holds each BackboneConfig size. The language model is built from the Qwen config
+# (qwen2_5_vl_config.json in a checkpoint), so config.json's sizes are a record of it: they are taken from the
+# built backbone (a pretrained one's come from its directory) and a checkpoint whose two files disagree is
+# refused at load. The ViT sizes count only for the qwen_vit tower; with the CNN tower the ViT is dropped.
+QWEN_FIELDS = {
+    "hidden_size": ("text_config", "hidden_size"),
+    "num_layers": ("text_config", "num_hidden_layers"),
+    "num_heads": ("text_config", "num_attention_heads"),
+    "num_kv_heads": ("text_config", "num_key_value_heads"),
+    "intermediate_size": ("text_config", "intermediate_size"),
+    "rope_theta": ("text_config", "rope_parameters", "rope_theta"),
+    "mrope_section": ("text_config", "rope_parameters", "mrope_section"),
+    "max_position_embeddings": ("text_config", "max_position_embeddings"),
+}
+VIT_FIELDS = {
+    "vit_depth": ("vision_config", "depth"),
+    "vit_hidden_size": ("vision_config", "hidden_size"),
+    "vit_heads": ("vision_config", "num_heads"),
+}
+
 
 class OneVLA(nn.Module):
     def __init__(self, config: OneVLAConfig, processor: OneVLAProcessor | None = None, qwen_cfg=None):
         super().__init__()
-        self.config = config
         self.processor = processor if processor is not None else OneVLAProcessor(config)
         self.vlm = build_vlm(config, self.processor.tokenizer, qwen_cfg)
+        sizes = backbone_sizes(self.vlm.config, config.vision.tower)
+        if any(getattr(config.backbone, name) != value for name, value in sizes.items()):
+            # A pretrained backbone's sizes are its own, not the preset's defaults: config.json records them.
+            config = dataclasses.replace(config, backbone=dataclasses.replace(config.backbone, **sizes))
+        self.config = config
         hidden = self.vlm.config.text_config.hidden_size
         v = config.vision
         cnn = v.tower == "cnn"
@@ -292,23 +323,136 @@ class OneVLA(nn.Module):
     ) -> "OneVLA":
         """The model saved in `directory` by `save_pretrained`, on `device`; never touches the network.
         `weights` names another safetensors file of the same parameters in the directory (the trainer's
-        EMA weights, `ema.safetensors`)."""
+        EMA weights, `ema.safetensors`). A damaged checkpoint is a CheckpointError naming the file and what
+        is wrong with it (`verify_model_files` lists the checks)."""
         from safetensors.torch import load_model
-        from transformers import Qwen2_5_VLConfig
 
         directory = Path(directory)
-        for name in (CONFIG_FILE, QWEN_CONFIG_FILE, weights):
-            if not (directory / name).is_file():
-                raise ConfigError(f"{directory} is not a OneVLA checkpoint: {name} is missing")
-        values = json.loads((directory / CONFIG_FILE).read_text())
-        if values.pop("model_type", None) != MODEL_TYPE:
-            raise ConfigError(f"{directory / CONFIG_FILE} is not a OneVLA config (model_type {MODEL_TYPE!r})")
-        config = config_from_dict(values)
-        processor = OneVLAProcessor.from_pretrained(directory, config)
-        qwen_cfg = Qwen2_5_VLConfig.from_json_file(str(directory / QWEN_CONFIG_FILE))
-        model = cls(config, processor, qwen_cfg=qwen_cfg)
+        config, processor, qwen_cfg = _read_checkpoint(directory, (weights,))
+        model = _build(config, processor, qwen_cfg, directory)
+        _check_weights(model, directory / weights)
         load_model(model, str(directory / weights), device=str(device))
         return model.to(device).eval()
+
+
+def verify_model_files(directory: str | Path, weights: tuple[str, ...] = (WEIGHTS_FILE,)) -> OneVLAConfig:
+    """Check every file of a saved model without loading its weights, and return its config; a CheckpointError
+    names the first file that is missing, cut short or damaged, not valid JSON, mistyped, or that does not
+    fit the others:
+    - config.json: JSON, model_type, every field's type and value (`config_from_dict`);
+    - qwen2_5_vl_config.json: a valid Qwen2.5-VL config whose sizes are config.json's backbone sizes;
+    - processor/: its JSON files, the Qwen processor, the chat template; normalizer.json: finite stats of
+      the config's action and state dims;
+    - each of `weights` (safetensors): a whole file holding exactly the parameters, shape for shape, of the
+      model the config files describe (built on PyTorch's meta device: no memory, no init, so this costs
+      about a tokenizer load even for the paper preset)."""
+    directory = Path(directory)
+    config, processor, qwen_cfg = _read_checkpoint(directory, tuple(weights))
+    with torch.device("meta"):
+        model = _build(config, processor, qwen_cfg, directory)
+    for name in weights:
+        _check_weights(model, directory / name)
+    return config
+
+
+def backbone_sizes(qwen_cfg, tower: str) -> dict:
+    """The BackboneConfig fields that a Qwen2.5-VL config determines (QWEN_FIELDS; VIT_FIELDS for the
+    qwen_vit tower), with the config's values; fields it does not hold are left out."""
+    table = {**QWEN_FIELDS, **(VIT_FIELDS if tower == "qwen_vit" else {})}
+    sizes = {}
+    for name, where in table.items():
+        value = qwen_cfg
+        for key in where:
+            value = value.get(key) if isinstance(value, dict) else getattr(value, key, None)
+        if isinstance(value, list):
+            value = tuple(value)
+        if value is not None:
+            sizes[name] = float(value) if name == "rope_theta" else value
+    return sizes
+
+
+def _read_checkpoint(directory: Path, weights: tuple[str, ...]):
+    """(config, processor, Qwen config) of a saved model, each file checked (a CheckpointError naming it)."""
+    from transformers import Qwen2_5_VLConfig
+
+    for name in (CONFIG_FILE, QWEN_CONFIG_FILE, *weights):
+        if not (directory / name).is_file():
+            raise CheckpointError(f"{directory} is not a OneVLA checkpoint: {name} is missing")
+    config_path, qwen_path = directory / CONFIG_FILE, directory / QWEN_CONFIG_FILE
+    values = read_checkpoint_json(config_path)
+    if values.pop("model_type", None) != MODEL_TYPE:
+        raise CheckpointError(f"{config_path} is not a OneVLA config (model_type {MODEL_TYPE!r})")
+    try:
+        config = config_from_dict(values)
+    except ConfigError as e:
+        raise CheckpointError(f"{config_path}: {e}") from e
+    qwen_values = read_checkpoint_json(qwen_path)
+    try:
+        qwen_cfg = Qwen2_5_VLConfig.from_dict(qwen_values)
+    except Exception as e:  # transformers' validation errors are of several types, none naming the file
+        raise CheckpointError(
+            f"{qwen_path} is not a valid Qwen2.5-VL config ({type(e).__name__}: {e})"
+        ) from e
+    _check_backbone(config, qwen_cfg, config_path, qwen_path)
+    return config, OneVLAProcessor.from_pretrained(directory, config), qwen_cfg
+
+
+def _check_backbone(config: OneVLAConfig, qwen_cfg, config_path: Path, qwen_path: Path) -> None:
+    """config.json's backbone sizes must be those of the Qwen config the backbone is built from."""
+    diffs = [
+        f"backbone.{name} is {getattr(config.backbone, name)!r} in {config_path.name} but "
+        f"{'.'.join(QWEN_FIELDS.get(name) or VIT_FIELDS[name])} is {value!r} in {qwen_path.name}"
+        for name, value in backbone_sizes(qwen_cfg, config.vision.tower).items()
+        if getattr(config.backbone, name) != value
+    ]
+    if diffs:
+        raise CheckpointError(
+            f"{config_path} and {qwen_path} describe different backbones: {'; '.join(diffs)}. The backbone "
+            f"is built from {qwen_path.name}; both files must describe the saved weights (restore the edited "
+            "one)"
+        )
+
+
+def _build(config: OneVLAConfig, processor: OneVLAProcessor, qwen_cfg, directory: Path) -> "OneVLA":
+    try:
+        return OneVLA(config, processor, qwen_cfg=qwen_cfg)
+    except ConfigError as e:  # e.g. a tokenizer whose special-token ids are not the backbone's
+        raise CheckpointError(f"{directory}: the checkpoint's files do not fit together: {e}") from e
+
+
+def _check_weights(model: nn.Module, path: Path) -> None:
+    """`path` must be a whole safetensors file holding exactly the model's parameters, shape for shape
+    (tied ones, such as the language model's embeddings and head, under either name)."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), "pt") as f:
+            shapes = {name: tuple(f.get_slice(name).get_shape()) for name in f.keys()}
+    except (SafetensorError, OSError) as e:
+        raise CheckpointError(
+            f"{path} is not a whole safetensors file ({e}): it was cut short or damaged; restore it, or use "
+            "another checkpoint"
+        ) from e
+    tensors = model.state_dict(keep_vars=True)
+    tied: dict[int, list[str]] = {}
+    for name, tensor in tensors.items():
+        tied.setdefault(id(tensor), []).append(name)
+    missing = [names[0] for names in tied.values() if not any(n in shapes for n in names)]
+    unexpected = sorted(set(shapes) - set(tensors))
+    wrong = [f"{n} {shapes[n]} (the model's is {tuple(t.shape)})" for n, t in tensors.items()
+             if n in shapes and shapes[n] != tuple(t.shape)]  # fmt: skip
+    found = (("lacks", missing), ("has unknown", unexpected), ("has wrong shapes:", wrong))
+    problems = [f"{what} {_few(names)}" for what, names in found if names]
+    if problems:
+        raise CheckpointError(
+            f"{path} does not hold the parameters of the model that {CONFIG_FILE} and {QWEN_CONFIG_FILE} "
+            f"describe: it {'; it '.join(problems)}. Weights and config files must come from the same save"
+        )
+
+
+def _few(names: list[str], shown: int = 3) -> str:
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
 
 
 def keypoint_target(keypoints: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from onevla.errors import DataError
+from onevla.errors import CheckpointError, DataError
+from onevla.model.config import read_checkpoint_json
 
 STATS_FILE = "normalizer.json"  # in a checkpoint directory
 EPS_RANGE = 1e-4  # half range floor of a normalised action dim  [action units]
@@ -37,8 +38,22 @@ class Normalizer:
         self.state_mean = np.asarray(state_mean, np.float64)  # (S,)
         self.state_std = np.asarray(state_std, np.float64)  # (S,)
         for name in ("action_low", "action_high", "state_mean", "state_std"):
+            if getattr(self, name).ndim != 1:
+                raise DataError(
+                    f"normaliser {name} must be one value per dim; got shape {getattr(self, name).shape}"
+                )
             if not np.all(np.isfinite(getattr(self, name))):
                 raise DataError(f"normaliser {name} has non-finite values: {getattr(self, name)}")
+        if self.action_low.shape != self.action_high.shape or self.state_mean.shape != self.state_std.shape:
+            raise DataError(
+                "normaliser action_low and action_high must have one value per action dim each, state_mean "
+                f"and state_std one per state dim; got {len(self.action_low)}, {len(self.action_high)}, "
+                f"{len(self.state_mean)} and {len(self.state_std)} values"
+            )
+        if any(not 0 <= d < len(self.action_low) for d in self.delta_dims):
+            raise DataError(
+                f"normaliser delta_dims {self.delta_dims} must index the {len(self.action_low)} action dims"
+            )
         if np.any(self.action_high[list(self.delta_dims)] < self.action_low[list(self.delta_dims)]):
             raise DataError("normaliser q99 is below q01 on some delta dim; the stats are corrupt")
         centre = (self.action_high + self.action_low) / 2
@@ -62,19 +77,52 @@ class Normalizer:
 
     # --- construction and files ---------------------------------------------------------------------------
     @classmethod
-    def from_stats(cls, stats: list[tuple[str, dict, dict]], delta_dims, nav_dims, mani_dims) -> "Normalizer":
+    def from_stats(
+        cls,
+        stats: list[tuple[str, dict, dict]],
+        delta_dims,
+        nav_dims,
+        mani_dims,
+        labels: list[str] | None = None,
+    ) -> "Normalizer":
         """From `(task_type, action stats, state stats)`, one per dataset: task_type "navi" or "mani", the
         stats as `meta/stats.json` holds them for the action and state features (q01, q99, mean, std,
-        count per dim). The caller (train/) reads them through the datasets' reader."""
+        count per dim). The caller (train/) reads them through the datasets' reader; `labels` name the
+        datasets in errors (their stats files; default "dataset 0", "dataset 1", ...)."""
         if not stats:
             raise DataError("the normaliser needs the stats of at least one dataset")
-        for where, (_, *pair) in enumerate(stats):
+        labels = list(labels) if labels is not None else [f"dataset {i}" for i in range(len(stats))]
+        if len(labels) != len(stats):
+            raise DataError(f"from_stats got {len(labels)} labels for the stats of {len(stats)} datasets")
+        for label, (task, *pair) in zip(labels, stats, strict=True):
+            if task not in ("navi", "mani"):
+                raise DataError(f"{label}: the task type must be 'navi' or 'mani'; got {task!r}")
             for what, s in zip(("action", "state"), pair, strict=True):
                 for stat in ("q01", "q99", "mean", "std", "count"):
                     if stat not in s:
-                        raise DataError(f"dataset {where}'s {what} stats lack {stat!r}")
-                    if not np.all(np.isfinite(np.asarray(s[stat], float))):
-                        raise DataError(f"dataset {where}'s {what} stats {stat} are not finite: {s[stat]}")
+                        raise DataError(
+                            f"{label}: the {what} stats lack {stat!r} (q01, q99, mean, std, count)"
+                        )
+                    try:
+                        finite = np.all(np.isfinite(np.asarray(s[stat], float)))
+                    except (TypeError, ValueError):
+                        finite = False
+                    if not finite:
+                        raise DataError(f"{label}: the {what} stats {stat} are not finite numbers: {s[stat]}")
+        # Every dataset must describe the same action and state vectors.
+        for what, index, stat in (("action", 1, "q01"), ("action", 1, "q99"), ("state", 2, "mean"),
+                                  ("state", 2, "std")):  # fmt: skip
+            dims = [np.asarray(entry[index][stat]).shape for entry in stats]
+            if any(d != dims[0] or len(d) != 1 for d in dims):
+                given = ", ".join(f"{label} {d}" for label, d in zip(labels, dims, strict=True))
+                raise DataError(
+                    f"the {what} stats {stat} must be one value per dim, alike in every dataset: {given}"
+                )
+        if max(delta_dims) >= len(stats[0][1]["q01"]):
+            raise DataError(
+                f"{labels[0]}: the action stats have {len(stats[0][1]['q01'])} dims; the model's delta dims "
+                f"{tuple(delta_dims)} need at least {max(delta_dims) + 1}"
+            )
         action_dim = len(stats[0][1]["q01"])
         low, high = np.zeros(action_dim), np.zeros(action_dim)
         owners = {d: "navi" for d in nav_dims} | {d: "mani" for d in mani_dims}
@@ -108,6 +156,14 @@ class Normalizer:
         missing = {"action_low", "action_high", "delta_dims", "state_mean", "state_std"} - set(d)
         if missing:
             raise DataError(f"normaliser stats lack {sorted(missing)}")
+        for name in ("action_low", "action_high", "state_mean", "state_std", "delta_dims"):
+            kind = int if name == "delta_dims" else int | float
+            value = d[name]
+            if not isinstance(value, list) or any(
+                isinstance(v, bool) or not isinstance(v, kind) for v in value
+            ):
+                expected = "a list of ints" if name == "delta_dims" else "a list of numbers, one per dim"
+                raise DataError(f"normaliser {name} must be {expected}; got {value!r}")
         return cls(d["action_low"], d["action_high"], d["delta_dims"], d["state_mean"], d["state_std"])
 
     def save(self, directory: Path) -> None:
@@ -115,10 +171,16 @@ class Normalizer:
 
     @classmethod
     def load(cls, directory: Path) -> "Normalizer":
+        """The normaliser a checkpoint saved: a DataError when `normalizer.json` is missing, a CheckpointError
+        naming it when it is not valid JSON or its stats are mistyped or not finite."""
         path = Path(directory) / STATS_FILE
         if not path.is_file():
             raise DataError(f"{path} is missing: a checkpoint carries its normalisation stats")
-        return cls.from_dict(json.loads(path.read_text()))
+        values = read_checkpoint_json(path)
+        try:
+            return cls.from_dict(values)
+        except DataError as e:
+            raise CheckpointError(f"{path}: {e}") from e
 
     def fingerprint(self) -> str:
         """A short hash of the stats, for eval summaries."""

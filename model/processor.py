@@ -28,10 +28,10 @@ import numpy as np
 import torch
 from PIL import Image
 
-from onevla.errors import ConfigError
+from onevla.errors import CheckpointError, ConfigError
 from onevla.model import batch as B
-from onevla.model.config import OneVLAConfig
-from onevla.model.normalizer import Normalizer
+from onevla.model.config import OneVLAConfig, read_checkpoint_json
+from onevla.model.normalizer import STATS_FILE, Normalizer
 from onevla.model.tokenizer import (
     ACTION_START,
     IM_END,
@@ -107,13 +107,38 @@ class OneVLAProcessor:
 
     @classmethod
     def from_pretrained(cls, directory: Path, config: OneVLAConfig) -> "OneVLAProcessor":
+        """The processor a checkpoint saved. A missing, cut-short or mistyped file (the tokenizer's, the
+        processor configs, the chat template, `normalizer.json`), or a normaliser whose dims are not the
+        config's, is a CheckpointError naming the file."""
         from transformers import Qwen2_5_VLProcessor
 
         path = Path(directory) / PROCESSOR_DIR
         if not path.is_dir():
-            raise ConfigError(f"{path} is missing: a OneVLA checkpoint carries its processor files there")
-        qwen = Qwen2_5_VLProcessor.from_pretrained(str(path), local_files_only=True)
-        return cls(config, Normalizer.load(directory), qwen)
+            raise CheckpointError(f"{path} is missing: a OneVLA checkpoint carries its processor files there")
+        for file in sorted(path.glob("*.json")):  # transformers' own errors on these name no file
+            read_checkpoint_json(file)
+        try:
+            qwen = Qwen2_5_VLProcessor.from_pretrained(str(path), local_files_only=True)
+        except Exception as e:  # whatever transformers raises: say which files did not load
+            raise CheckpointError(
+                f"{path}: the Qwen processor files do not load ({type(e).__name__}: {e})"
+            ) from e
+        try:  # the template is compiled on first use: render one turn now, so a damaged one fails at load
+            qwen.apply_chat_template(
+                [{"role": "user", "content": [{"type": "text", "text": "a"}]}], tokenize=False
+            )
+        except Exception as e:
+            raise CheckpointError(
+                f"{path}: the chat template (chat_template.jinja) does not render ({type(e).__name__}: {e}); "
+                "the file was cut short or edited"
+            ) from e
+        if not (Path(directory) / STATS_FILE).is_file():
+            raise CheckpointError(
+                f"{Path(directory) / STATS_FILE} is missing: a checkpoint carries its stats"
+            )
+        normalizer = Normalizer.load(directory)
+        _check_normalizer_dims(normalizer, config, Path(directory) / STATS_FILE)
+        return cls(config, normalizer, qwen)
 
     # --- prompts ------------------------------------------------------------------------------------------
     def prompt(self, sample: Sample) -> tuple[str, list[np.ndarray]]:
@@ -257,6 +282,18 @@ class OneVLAProcessor:
     def unnormalize_actions(self, actions: np.ndarray) -> np.ndarray:
         """(..., A) model output -> actions in env units (unclipped: the policy clips)."""
         return self._norm().unnormalize_action(actions)
+
+
+def _check_normalizer_dims(normalizer: Normalizer, config: OneVLAConfig, path: Path) -> None:
+    """A saved normaliser must map the config's action and state vectors, with the layout's delta dims."""
+    head, layout = config.head, config.layout
+    saved = (len(normalizer.action_low), len(normalizer.state_mean), normalizer.delta_dims)
+    if saved != (head.action_dim, head.state_dim, tuple(layout.delta_dims)):
+        raise CheckpointError(
+            f"{path} holds stats of {saved[0]} action dims, {saved[1]} state dims and delta dims {saved[2]}; "
+            f"the config has head.action_dim {head.action_dim}, head.state_dim {head.state_dim} and "
+            f"layout.delta_dims {tuple(layout.delta_dims)}: the files come from different models"
+        )
 
 
 def build_qwen_processor(config: OneVLAConfig):

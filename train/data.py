@@ -231,7 +231,8 @@ class TrainData:
             if missing:
                 raise DataError(
                     f"data root {reader.root}: {S.STATS_PATH} is missing or lacks {missing}; the normaliser "
-                    f"needs the stats of {S.ACTION!r} and {S.STATE!r} (rerun `onevla data` to recompute them)"
+                    f"needs the stats of {S.ACTION!r} and {S.STATE!r} (`onevla data stats {reader.root}` "
+                    "rewrites them from meta/episodes)"
                 )
             action, state = ({name: np.asarray(v).tolist() for name, v in reader.stats[key].items()}
                              for key in (S.ACTION, S.STATE))  # fmt: skip
@@ -239,10 +240,12 @@ class TrainData:
         return out
 
     def normalizer(self) -> Normalizer:
-        """The model's normaliser from the datasets' stats, for the model config's action layout."""
+        """The model's normaliser from the datasets' stats, for the model config's action layout; its errors
+        name the dataset's stats file."""
         layout = self.config.layout
+        labels = [str(reader.root / S.STATS_PATH) for reader in self.readers]
         return Normalizer.from_stats(self.normalizer_stats(), layout.delta_dims, layout.nav_dims,
-                                     layout.mani_dims)  # fmt: skip
+                                     layout.mani_dims, labels=labels)  # fmt: skip
 
     def describe(self) -> dict:
         """A JSON-able record of the data (saved in the run directory)."""

@@ -7,24 +7,31 @@ drawn per (seed, step, micro-batch), so a 2-process run equals a 1-process run w
 
 Resume is exact: the model, EMA, optimiser, scheduler and data-order state come from the last complete
 checkpoint, and everything else random is a function of (seed, step). A killed run resumed with `--resume`
-continues the same losses; metrics.jsonl lines past the checkpoint (logged before the kill) are dropped.
+continues the same losses; metrics.jsonl lines past the checkpoint (logged before the kill) are dropped, and
+so is a line the kill cut short. A last checkpoint damaged after its save is named and passed over for the
+newest complete one (`checkpoint.resume_checkpoint`). The resumed run may have moved (another `--out`) and
+may name its datasets by other paths: they are compared by the fingerprint of their `meta/` files.
 
 Processes: under `torchrun`, each rank trains on its share; only rank 0 writes (checkpoints, logs,
 TensorBoard) and validates. gloo on a CPU, NCCL on GPUs.
 """
 
 import dataclasses
+import hashlib
 import json
 import os
 import sys
 import time
+import warnings
 from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from onevla.errors import ConfigError
+from onevla import outdir
+from onevla.errors import CheckpointError, ConfigError
+from onevla.sim.data import schema as S
 from onevla.train import checkpoint as ckpt
 from onevla.train.config import TrainConfig, stage_at, stages
 from onevla.train.data import OrderState, TrainData, draw_kinds, global_batch, shard, shard_range
@@ -36,8 +43,10 @@ METRICS_FILE = "metrics.jsonl"
 DATA_FILE = "data.json"
 TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/keypoints", "loss/action/mani",
          "loss/action/navi")  # fmt: skip
-# Fields a resume may change; any other difference from the saved config is refused.
-RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device"}
+# Fields a resume may change; any other difference from the saved config is refused. `out`: a run may be
+# moved, it is wherever its checkpoints are. `data` and `backbone_path` are compared as data, not strings.
+RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device", "out"}
+PATH_FIELDS = {"data", "backbone_path"}
 
 
 def model_config(config: TrainConfig):
@@ -92,17 +101,49 @@ def _device(config: TrainConfig) -> torch.device:
     return torch.device("cpu")
 
 
-def _check_resume(run: Path, config: TrainConfig, state: dict, world: int) -> None:
+def dataset_fingerprint(root: str | Path) -> str:
+    """A short hash of a dataset's `meta/` files (info, stats, tasks, the episode table): equal for the same
+    dataset wherever it lies and however its path is spelled, different when its episodes differ."""
+    meta = Path(root) / Path(S.INFO_PATH).parent
+    h = hashlib.sha256()
+    for path in sorted(p for p in meta.rglob("*") if p.is_file()):
+        h.update(path.relative_to(meta).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _data_difference(saved: list[str], now: list[str], saved_prints: list[str] | None, prints: list[str]):
+    """Why the datasets of a resume are not the run's (None when they are): compared by fingerprint, or, for a
+    checkpoint saved before fingerprints were recorded, by resolved path."""
+    if len(saved) != len(now):
+        return f"{len(saved)} datasets -> {len(now)}"
+    for i, (before, root) in enumerate(zip(saved, now, strict=True)):
+        if saved_prints is not None and saved_prints[i] != prints[i]:
+            return (f"dataset {i} {root} is not the data the run trained on ({before}): its meta/ "
+                    f"fingerprint is {prints[i]}, the run's {saved_prints[i]}")  # fmt: skip
+        if saved_prints is None and Path(before).resolve() != Path(root).resolve():
+            return f"dataset {i} {before} -> {root}"
+    return None
+
+
+def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, fingerprints: list[str]) -> None:
     saved = state["config"]
     now = dataclasses.asdict(config)
-    changed = [
-        k for k in now if k not in RESUMABLE_CHANGES and json.dumps(now[k]) != json.dumps(saved.get(k))
-    ]
-    if changed:
-        diffs = ", ".join(f"{k} {saved.get(k)!r} -> {now[k]!r}" for k in changed)
+    ignored = RESUMABLE_CHANGES | PATH_FIELDS
+    diffs = [f"{k} {saved.get(k)!r} -> {now[k]!r}" for k in now
+             if k not in ignored and json.dumps(now[k]) != json.dumps(saved.get(k))]  # fmt: skip
+    if Path(saved.get("backbone_path") or ".").resolve() != Path(now["backbone_path"] or ".").resolve():
+        diffs.append(f"backbone_path {saved.get('backbone_path')!r} -> {now['backbone_path']!r}")
+    saved_prints = state.get("data_fingerprints")
+    if not (isinstance(saved_prints, list) and len(saved_prints) == len(saved.get("data") or ())):
+        saved_prints = None
+    data = _data_difference(list(saved.get("data") or ()), list(now["data"]), saved_prints, fingerprints)
+    if data is not None:
+        diffs.append(f"data {list(saved.get('data') or ())!r} -> {list(now['data'])!r} ({data})")
+    if diffs:
         raise ConfigError(
-            f"--resume of {run} with a different config: {diffs}; resume with the run's own settings "
-            "(train_config.json) or start a new --out"
+            f"--resume of {run} with a different config: {', '.join(diffs)}; resume with the run's own "
+            "settings (train_config.json) or start a new --out"
         )
     if state["world_size"] != world:
         print(f"note: resuming on {world} processes (saved on {state['world_size']}); the data order and the "
@@ -111,11 +152,19 @@ def _check_resume(run: Path, config: TrainConfig, state: dict, world: int) -> No
 
 def train(config: TrainConfig, until_step: int | None = None) -> dict:
     """Train as configured. `until_step` stops after that many steps as if the process were killed there
-    (tests use it to check resume). Returns a summary (last step, last logged metrics, run dir)."""
+    (tests use it to check resume). Returns a summary (last step, last logged metrics, run dir). One run at
+    a time writes a run directory: rank 0 holds its lock (a second run into it is refused, naming the
+    first)."""
+    config = config.resolved()
+    main = int(os.environ.get("RANK", "0")) == 0  # the process that writes (torchrun sets RANK)
+    with outdir.lock(config.out) if main else nullcontext():
+        return _train(config, until_step)
+
+
+def _train(config: TrainConfig, until_step: int | None) -> dict:
     from onevla.model.modeling import OneVLA
     from onevla.model.processor import OneVLAProcessor
 
-    config = config.resolved()
     if not config.data:
         raise ConfigError(
             "no training data: give --data DIR [DIR ...] (datasets written by `onevla generate`)"
@@ -136,14 +185,15 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
     available = {k: data.size("train", k) for k in ("mani", "navi", "vqa")}
     for stage in plan:  # a stage that asks for a kind the data lacks fails now, not hours in
         draw_kinds(config.seed, 0, 1, stage.mix, available)
-    last = ckpt.last_checkpoint(run) if config.resume else None
+    fingerprints = [dataset_fingerprint(root) for root in config.data]
+    last = ckpt.resume_checkpoint(run) if config.resume else None
     if config.resume and last is None:
         raise ConfigError(f"--resume: {run} has no complete checkpoint to resume from")
     if not config.resume and last is None and ckpt.last_checkpoint(run) is not None:
         raise ConfigError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
     if last is not None:
         state, trainer_state = ckpt.load_train_state(last)
-        _check_resume(run, config, state, dist.world)
+        _check_resume(run, config, state, dist.world, fingerprints)
         model = OneVLA.from_pretrained(last, device=device)
     else:
         torch.manual_seed(config.seed)
@@ -165,6 +215,11 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
         if ema is not None:
             from safetensors.torch import load_model
 
+            if not (last / ckpt.EMA_FILE).is_file():
+                raise CheckpointError(
+                    f"{last / ckpt.EMA_FILE} is missing; this run keeps EMA weights (ema_decay "
+                    f"{config.ema_decay}): restore it or resume from another checkpoint"
+                )
             load_model(ema.model, str(last / ckpt.EMA_FILE), device=str(device))
         start = state["step"]
     net = model
@@ -187,7 +242,8 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
         if not dist.main:
             return
         train_state = {"step": step, "order": order.state_dict(), "world_size": dist.world,
-                       "batch_size": config.batch_size, "config": dataclasses.asdict(config)}  # fmt: skip
+                       "batch_size": config.batch_size, "config": dataclasses.asdict(config),
+                       "data_fingerprints": fingerprints}  # fmt: skip
         ckpt.save_checkpoint(run, step, model, ema, optimizer, schedule, train_state)
 
     # --- the loop --------------------------------------------------------------------------------------
@@ -253,8 +309,6 @@ def train(config: TrainConfig, until_step: int | None = None) -> dict:
 
 def parameter_digest(model) -> str:
     """A hash of every parameter's bytes: equal on all ranks of a DDP run, else a bug."""
-    import hashlib
-
     h = hashlib.sha256()
     for name, p in model.named_parameters():
         h.update(name.encode())
@@ -277,8 +331,17 @@ class _Log:
         run.mkdir(parents=True, exist_ok=True)
         self.path = run / METRICS_FILE
         if self.path.exists():  # drop what a killed run logged past its last checkpoint
-            lines = self.path.read_text().splitlines()
-            kept = [line for line in lines if line and json.loads(line)["step"] <= start]
+            lines = [line for line in self.path.read_text().splitlines() if line.strip()]
+            records = [_record(line) for line in lines]
+            cut = sum(r is None for r in records)
+            if cut:
+                warnings.warn(
+                    f"{self.path}: skipped {cut} line(s) cut short (a kill mid-write); the resume continues",
+                    stacklevel=2,
+                )
+            kept = [
+                line for line, r in zip(lines, records, strict=True) if r is not None and r["step"] <= start
+            ]
             self.path.write_text("".join(line + "\n" for line in kept))
         self.file = self.path.open("a")
         self.tb = None
@@ -299,6 +362,16 @@ class _Log:
         self.file.close()
         if self.tb is not None:
             self.tb.close()
+
+
+def _record(line: str) -> dict | None:
+    """A metrics.jsonl line's record, or None for a line a kill cut short (not JSON, or no step)."""
+    try:
+        record = json.loads(line)
+    except json.JSONDecodeError:
+        return None
+    ok = isinstance(record, dict) and isinstance(record.get("step"), int)
+    return record if ok else None
 
 
 def train_main(config: TrainConfig) -> None:

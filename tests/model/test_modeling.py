@@ -10,7 +10,7 @@ import pytest
 import torch
 from model_helpers import image, make_processor, mani_sample, nav_sample, tiny_config, tiny_model, vqa_sample
 
-from onevla.errors import ConfigError
+from onevla.errors import CheckpointError, ConfigError
 from onevla.model import batch as B
 from onevla.model.modeling import OneVLA, keypoint_target, parameter_table
 from onevla.model.processor import Sample
@@ -226,7 +226,7 @@ def test_save_then_load_gives_identical_outputs_without_network(tmp_path, monkey
 
 
 def test_loading_something_that_is_not_a_checkpoint_is_a_clear_error(tmp_path):
-    with pytest.raises(ConfigError, match=r"is not a OneVLA checkpoint"):
+    with pytest.raises(CheckpointError, match=r"is not a OneVLA checkpoint: config\.json is missing"):
         OneVLA.from_pretrained(tmp_path)
 
 

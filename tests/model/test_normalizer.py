@@ -52,6 +52,18 @@ def test_nan_or_missing_stats_are_clear_errors(bad):
         Normalizer.from_stats([("mani", a, s)], **LAYOUT)
 
 
+@pytest.mark.parametrize("bad", ["nan", "missing", "other_dims", "task"])
+def test_stats_errors_name_the_dataset_they_come_from(bad):
+    a, s = hand_stats()
+    navi = {"nan": ("navi", {**a, "q99": [float("nan")] * 11}, s),
+            "missing": ("navi", {k: v for k, v in a.items() if k != "count"}, s),
+            "other_dims": ("navi", {**a, "q01": a["q01"][:10], "q99": a["q99"][:10]}, s),
+            "task": ("walk", a, s)}[bad]  # fmt: skip
+    labels = ["runs/mani/meta/stats.json", "runs/navi/meta/stats.json"]
+    with pytest.raises(DataError, match=r"runs/navi/meta/stats\.json"):
+        Normalizer.from_stats([("mani", a, s), navi], **LAYOUT, labels=labels)
+
+
 def test_constant_state_dims_normalise_to_zero():
     _, s = hand_stats()
     norm = _normalizer(state={**s, "std": [0.0] * 14, "mean": [0.5] * 14})

@@ -2,6 +2,7 @@
 order that resumes exactly, global batches independent of the world size, and clear errors."""
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -344,6 +345,16 @@ def test_missing_stats_are_an_error_naming_the_dataset(tmp_path, roots, config):
     (root / S.STATS_PATH).unlink()
     with pytest.raises(DataError, match="nostats"):
         TrainData([root], config).normalizer_stats()
+
+
+def test_stats_that_are_not_finite_are_an_error_naming_the_datasets_stats_file(tmp_path, roots, config):
+    root = tmp_path / "nanstats"
+    shutil.copytree(roots[0], root)
+    stats = json.loads((root / S.STATS_PATH).read_text())
+    stats[S.ACTION]["q99"] = [float("nan")] * len(stats[S.ACTION]["q99"])
+    (root / S.STATS_PATH).write_text(json.dumps(stats))
+    with pytest.raises(DataError, match=rf"{re.escape(str(root / S.STATS_PATH))}: the action stats q99"):
+        TrainData([root], config).normalizer()
 
 
 def test_bad_split_or_kind_names_list_the_valid_ones(data):
