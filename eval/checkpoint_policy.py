@@ -16,7 +16,6 @@ env observation and the simulator (issue 6, DESIGN.md 3.1 and 3.6), so eval and 
 
 import dataclasses
 import hashlib
-import json
 import re
 import warnings
 from collections import deque
@@ -30,7 +29,14 @@ from onevla.errors import ConfigError
 from onevla.model.modeling import CONFIG_FILE, WEIGHTS_FILE, OneVLA
 from onevla.model.processor import Sample, history_indices
 from onevla.sim import contracts as C
-from onevla.train.checkpoint import CHECKPOINTS, EMA_FILE, TRAIN_STATE, last_checkpoint, step_dir_name
+from onevla.train.checkpoint import (
+    CHECKPOINTS,
+    EMA_FILE,
+    TRAIN_STATE,
+    last_checkpoint,
+    read_train_state,
+    step_dir_name,
+)
 
 WEIGHTS = ("ema", "raw")
 _STEP_DIR = re.compile(r"step-\d+")
@@ -115,8 +121,7 @@ def describe_checkpoint(spec: str | Path) -> dict:
     from onevla.model.normalizer import Normalizer
 
     model_dir = resolve_checkpoint(spec)
-    state_file = model_dir / TRAIN_STATE
-    step = json.loads(state_file.read_text()).get("step") if state_file.is_file() else None
+    step = read_train_state(model_dir)["step"] if (model_dir / TRAIN_STATE).is_file() else None
     return {"checkpoint": str(model_dir.resolve()), "step": step,
             "normalizer": Normalizer.load(model_dir).fingerprint()}  # fmt: skip
 

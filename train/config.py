@@ -19,6 +19,7 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+from onevla import outdir
 from onevla.errors import ConfigError
 from onevla.train.data import Mix
 
@@ -74,6 +75,7 @@ class TrainConfig:
     tensorboard: bool = True  # TensorBoard scalars in out/tb
 
     def __post_init__(self):
+        outdir.check_kind(self.out, "training run")
         if self.preset not in PRESETS:
             raise ConfigError(f"preset must be one of {', '.join(PRESETS)}; got {self.preset!r}")
         if self.tasks not in TASK_CHOICES:
