@@ -47,3 +47,21 @@ def test_the_lock_of_a_killed_holder_is_free(tmp_path):
         holder.wait()
     with outdir.lock(tmp_path):  # no stale lock to clear by hand
         pass
+
+
+def test_a_second_training_run_into_a_run_directory_in_use_is_refused(tmp_path):
+    from onevla.train.config import TrainConfig
+    from onevla.train.trainer import train
+
+    config = TrainConfig(preset="tiny", data=(str(tmp_path / "data"),), out=str(tmp_path / "run"), steps=1)
+    with outdir.lock(config.out), pytest.raises(ConfigError, match=r"in use by pid \d+ on "):
+        train(config)
+
+
+def test_train_out_onto_a_dataset_is_refused(tmp_path):
+    from onevla.train.config import TrainConfig
+
+    (tmp_path / "d" / "meta").mkdir(parents=True)
+    (tmp_path / "d" / "meta" / "info.json").write_text("{}")
+    with pytest.raises(ConfigError, match="is a dataset"):
+        TrainConfig(preset="tiny", out=str(tmp_path / "d"))
