@@ -102,7 +102,7 @@ def write_media(out: Path, env, item: Item, states: list) -> None:
     navigation page adds the house from above, the paths and the egocentric frames)."""
     import numpy as np
 
-    from onevla.sim.meshcat_scene import export_episode
+    from onevla.sim.meshcat_nav import export_episode
     from onevla.sim.suites import task_name
 
     label = item.policy.replace(":", "_").replace("/", "_")

@@ -16,13 +16,13 @@ Outputs:
 - `--html OUT.html`: a self-contained page with the whole episode as a meshcat animation (no server, no
   network; the instruction as a caption). A missing parent folder of OUT is created.
 
-Navigation episodes (the R2R and RxR suites) are drawn as sim/meshcat_scene.py's module docstring says:
+Navigation episodes (the R2R and RxR suites) are drawn as sim/meshcat_nav.py's module docstring says:
 the house from above, the reference path and the path the base took drawn on the floor, and the
 egocentric camera (`--ego-size` px) beside the scene in step with the animation. In a page it is a panel
 right of the scene that shows the embedded frame of the animation's time; live (meshcat has no 2-D
 overlay) it is a textured plane beside the house, with the instruction under the frame, re-sent each
 frame, while the path taken grows. The page is written from the recorded physics states by
-`meshcat_scene.export_episode`, the function the evaluator's media pages use too.
+`meshcat_nav.export_episode`, the function the evaluator's media pages use too.
 """
 
 import time
@@ -92,7 +92,7 @@ class ViewConfig:
     steps: int | None = None  # at most this many control steps (default: the env's max_steps / all frames)
     html: str | None = None  # write this self-contained .html page instead of serving live
     realtime: bool = True  # live: pace frames at the env's fps (False: as fast as possible, for tests)
-    ego_size: int | None = None  # [px] navigation: egocentric frames' side (default meshcat_scene's 160)
+    ego_size: int | None = None  # [px] navigation: egocentric frames' side (default meshcat_nav's 160)
 
     def __post_init__(self):
         if (self.task is None) == (self.dataset is None):
@@ -190,14 +190,14 @@ def _title(config: ViewConfig) -> str:
 
 
 def _ego_size(config: ViewConfig) -> int:
-    from onevla.sim import meshcat_scene as ms
+    from onevla.sim import meshcat_nav as mn
 
-    return ms.EGO_FRAME_SIZE if config.ego_size is None else config.ego_size
+    return mn.EGO_FRAME_SIZE if config.ego_size is None else config.ego_size
 
 
 def view_main(config: ViewConfig) -> dict:
     """Show the episode live (until its end or Ctrl-C) or write it as HTML; returns what was done."""
-    from onevla.sim import meshcat_scene as ms
+    from onevla.sim import meshcat_nav as mn
 
     episode = _episode(config)
     base = episode.env.unwrapped
@@ -205,7 +205,7 @@ def view_main(config: ViewConfig) -> dict:
     try:
         if config.html is not None:
             states = np.stack([base.physics_state() for _ in episode.frames])  # (T, n) one per frame
-            stats = ms.export_episode(
+            stats = mn.export_episode(
                 episode.env, states, config.html, episode.fps, _title(config), episode.instruction,
                 _ego_size(config),
             )  # fmt: skip
@@ -220,11 +220,16 @@ def view_main(config: ViewConfig) -> dict:
 
 
 def _serve(config: ViewConfig, episode: _Episode, model, data) -> dict:
+    from onevla.sim import meshcat_nav as mn
     from onevla.sim import meshcat_scene as ms
 
     shown = 0
-    navigation = ms.navigation_view(episode.env)  # None for a manipulation episode
-    with ms.LiveScene(model, episode.instruction, navigation=navigation, ego_size=_ego_size(config)) as scene:
+    navigation = mn.navigation_view(episode.env)  # None for a manipulation episode
+    if navigation is None:
+        scene = ms.LiveScene(model, episode.instruction)
+    else:
+        scene = mn.NavigationLiveScene(model, navigation, episode.instruction, _ego_size(config))
+    with scene:
         print(f"meshcat: {scene.url}  ({episode.instruction!r}, Ctrl-C to stop)", flush=True)
         period = 1.0 / episode.fps  # [s]
         next_at = time.perf_counter()

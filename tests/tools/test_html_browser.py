@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from onevla.sim import meshcat_scene as ms
+from onevla.sim import meshcat_nav as mn
 from onevla.tools.view import ViewConfig, view_main
 
 CHROMIUM = "/usr/bin/chromium"
@@ -71,9 +71,9 @@ def test_navigation_page_shows_the_egocentric_frame_of_the_animation_time(tmp_pa
     page = tmp_path / "nav.html"
     view_main(ViewConfig(task="Nav-R2R", steps=12, html=str(page), ego_size=56))
     frames = [
-        np.asarray(Image.open(io.BytesIO(f)).convert("RGB")) for f in ms.decode_ego_frames(page.read_text())
+        np.asarray(Image.open(io.BytesIO(f)).convert("RGB")) for f in mn.decode_ego_frames(page.read_text())
     ]
-    side = round(WIDTH * float(ms.EGO_PANEL_WIDTH.removesuffix("vw")) / 100)  # [px] the panel's square image
+    side = round(WIDTH * float(mn.EGO_PANEL_WIDTH.removesuffix("vw")) / 100)  # [px] the panel's square image
     inset = side // 10  # [px] away from the image's edges
     shots = {t: _screenshot(page, t, tmp_path / f"t{t}.png") for t in (0.0, 6.0)}  # frames 0 and 12 at 2 Hz
     for t, shot in shots.items():

@@ -12,6 +12,7 @@ from PIL import Image
 
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
+from onevla.sim import meshcat_nav as mn
 from onevla.sim import meshcat_scene as ms
 from onevla.tools.view import ViewConfig, view_main
 
@@ -154,15 +155,15 @@ def test_view_html_of_a_navigation_rollout_shows_the_path_and_the_egocentric_fra
     assert result["frames"] == 13  # the reset state and one per step
     commands = ms.decode_commands(page)
     objects = _set_objects(commands)
-    _assert_band_follows(objects[ms.REFERENCE_PATH], episode.reference_path, ms.REFERENCE_HALF_WIDTH)
+    _assert_band_follows(objects[mn.REFERENCE_PATH], episode.reference_path, mn.REFERENCE_HALF_WIDTH)
     taken_xy = _chassis_xy(commands)
     assert len(taken_xy) == 13 and np.linalg.norm(taken_xy[-1] - taken_xy[0]) > 0.4  # the base drove
     np.testing.assert_allclose(taken_xy[0], episode.start[:2], atol=1e-3)
-    _assert_band_follows(objects[ms.TAKEN_PATH], taken_xy, ms.TAKEN_HALF_WIDTH + 1e-3)
-    goal_disc = _vertices(objects[ms.GOAL_PATH])
+    _assert_band_follows(objects[mn.TAKEN_PATH], taken_xy, mn.TAKEN_HALF_WIDTH + 1e-3)
+    goal_disc = _vertices(objects[mn.GOAL_PATH])
     np.testing.assert_allclose(goal_disc[0, :2], episode.goal, atol=1e-6)
     # The egocentric frames: one JPEG per animation frame, at the asked size, not all the same picture.
-    frames = [_jpeg(f) for f in ms.decode_ego_frames(page)]
+    frames = [_jpeg(f) for f in mn.decode_ego_frames(page)]
     assert len(frames) == result["frames"] and frames[0].shape == (EGO_PX, EGO_PX, 3)
     assert max(np.abs(f - frames[0]).mean() for f in frames[1:]) > 5
     assert 'id="onevla-ego-image"' in page and 'data-fps="2.0"' in page  # the env's render_fps
@@ -175,7 +176,7 @@ def test_navigation_page_looks_at_the_house_from_above_and_animates_only_the_bas
     x, up, minus_y = position["value"]  # the camera node is Y-up: world (x, y, z) -> (x, z, -y)
     assert up > 10 and abs(x) < 1e-9 and 0 < minus_y < 0.3 * up  # above, leaning towards +y
     (fov,) = [c for c in commands if c.get("property") == "fov"]
-    assert fov["path"] == ms.CAMERA_PATH and fov["value"] == ms.TOP_VIEW_FOVY
+    assert fov["path"] == ms.CAMERA_PATH and fov["value"] == mn.TOP_VIEW_FOVY
     (anim,) = [c for c in commands if c["type"] == "set_animation"]
     animated = {a["path"] for a in anim["animations"]}
     placed = {c["path"] for c in commands if c["type"] == "set_transform" and c["path"] != ms.ROOT_PATH}
@@ -213,14 +214,14 @@ def test_view_html_of_a_navigation_dataset_episode_shows_its_path_and_its_record
     objects = _set_objects(commands)
     assert result["frames"] == len(stored) == reader.episodes[0][S.EPISODES_LENGTH]
     reference = np.array(scene["episode"]["reference_path"])
-    _assert_band_follows(objects[ms.REFERENCE_PATH], reference, ms.REFERENCE_HALF_WIDTH + 1e-4)
+    _assert_band_follows(objects[mn.REFERENCE_PATH], reference, mn.REFERENCE_HALF_WIDTH + 1e-4)
     taken_xy = _chassis_xy(commands)
     assert len(taken_xy) == len(stored)
-    _assert_band_follows(objects[ms.TAKEN_PATH], taken_xy, ms.TAKEN_HALF_WIDTH + 1e-3)
+    _assert_band_follows(objects[mn.TAKEN_PATH], taken_xy, mn.TAKEN_HALF_WIDTH + 1e-3)
     # The expert ends within the success radius of the goal, and so does the drawn path.
     assert np.linalg.norm(taken_xy[-1] - scene["episode"]["goal"]) < scene["config"]["success_radius"]
     # Frame k of the page is the view recorded at frame k (JPEG aside), not another frame's.
-    frames = np.stack([_jpeg(f) for f in ms.decode_ego_frames(page)])
+    frames = np.stack([_jpeg(f) for f in mn.decode_ego_frames(page)])
     assert frames.shape == stored.shape and 'data-fps="1.0"' in page  # the dataset's fps
     error = np.abs(frames[:, None] - stored[None].astype(np.int16)).mean(axis=(2, 3, 4))  # (T, T)
     assert np.all(np.diag(error) < 6) and np.all(np.diag(error) <= error.min(axis=1)) and error[0, -1] > 6
@@ -238,15 +239,15 @@ def test_live_view_of_a_navigation_episode_draws_the_paths_and_each_egocentric_f
     result = view_main(ViewConfig(task=NAV_TASK, steps=2, realtime=False, ego_size=EGO_PX))
     assert result["frames"] == 3 and result["url"] in capsys.readouterr().out
     paths = [c["path"] for c in sent if c["type"] == "set_object"]
-    assert paths.count(ms.REFERENCE_PATH) == paths.count(ms.GOAL_PATH) == 1
-    assert paths.count(ms.TAKEN_PATH) == paths.count(ms.EGO_PANEL_PATH) == 3  # re-sent each frame
+    assert paths.count(mn.REFERENCE_PATH) == paths.count(mn.GOAL_PATH) == 1
+    assert paths.count(mn.TAKEN_PATH) == paths.count(mn.EGO_PANEL_PATH) == 3  # re-sent each frame
     assert ms.INSTRUCTION_PATH not in paths  # the instruction is on the egocentric panel instead
-    panels = [c for c in sent if c["path"] == ms.EGO_PANEL_PATH]
+    panels = [c for c in sent if c["path"] == mn.EGO_PANEL_PATH]
     pictures = [
         np.asarray(Image.open(io.BytesIO(_data_url_bytes(p["object"]["images"][0]["url"])))) for p in panels
     ]
-    assert pictures[0].shape == (round(ms.PANEL_PX * ms.PANEL_ASPECT), ms.PANEL_PX, 3)
-    views = [p[: ms.PANEL_PX].astype(int) for p in pictures]  # the frame, above the text
+    assert pictures[0].shape == (round(mn.PANEL_PX * mn.PANEL_ASPECT), mn.PANEL_PX, 3)
+    views = [p[: mn.PANEL_PX].astype(int) for p in pictures]  # the frame, above the text
     assert np.abs(views[-1] - views[0]).mean() > 3  # the base turned: another view
     with pytest.raises(OSError), socket.create_connection(("127.0.0.1", urlparse(result["url"]).port), 2):
         pass
