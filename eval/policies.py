@@ -7,6 +7,7 @@ bounds (the floor). `checkpoint:SPEC` is a trained OneVLA (`eval.checkpoint_poli
 """
 
 import dataclasses
+import json
 from typing import Protocol
 
 import numpy as np
@@ -116,7 +117,7 @@ def policy_identity(policy: Policy) -> dict:
         return {"policy": policy.name}
     identity = info()
     identity["config"] = {k: v for k, v in identity["config"].items() if k != "threads"}
-    return identity
+    return json.loads(json.dumps(identity))  # as the episode log holds it (tuples as lists), to compare
 
 
 def load_policies(names, policy_config, env_id: str, env_kwargs: dict, seed: int) -> dict[str, Policy]:

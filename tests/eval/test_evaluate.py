@@ -323,6 +323,8 @@ def test_rerun_with_other_policy_settings_or_a_replaced_checkpoint_is_refused(tm
     shutil.copytree(tiny_run, run)
     config = _config(tmp_path, policy=(f"checkpoint:{run}",), episodes=1, max_steps=2, image_size=56)
     evaluate(config)
+    more = evaluate(dataclasses.replace(config, episodes=2))  # the same policy: resumes
+    assert more["tasks"][TASK]["episodes"] == 2
     before = (tmp_path / "ev" / "episodes.jsonl").read_text()
     with pytest.raises(ConfigError, match=r"config: .*'execute': 2.*'execute': 3"):
         evaluate(dataclasses.replace(config, checkpoint=PolicyConfig(execute=3)))

@@ -68,6 +68,17 @@ def _cut(path: Path) -> None:
     path.write_bytes(data[: len(data) // 2])
 
 
+def _pickled(path: Path) -> None:
+    """trainer_state.pt holding a pickled object (a timedelta is no tensor nor plain value): what a file
+    crafted to run code on load looks like to `torch.load(weights_only=True)`."""
+    import datetime
+
+    import torch
+
+    path.unlink()  # a new file: the copy's links stay whole
+    torch.save({"optimizer": {}, "scheduler": {}, "payload": datetime.timedelta(days=1)}, path)
+
+
 def _mistype(path: Path, key: str, value) -> None:
     values = json.loads(path.read_text())
     values[key] = value
@@ -84,6 +95,8 @@ DAMAGE = {
     "processor/tokenizer.json": (_cut, r"tokenizer\.json is not valid JSON"),
     "train_state.json": (_cut, r"train_state\.json is not valid JSON"),
     "trainer_state.pt": (_cut, r"trainer_state\.pt does not load with torch\.load\(weights_only=True\)"),
+    "trainer_state.pt:pickled": (_pickled,
+                                 r"trainer_state\.pt does not load with torch\.load\(weights_only=True\)"),
     "train_state.json:mistyped": (lambda p: _mistype(p, "step", "4"),
                                   r"train_state\.json: step \(the optimiser steps done\) must be an int"),
     "config.json:mistyped": (lambda p: _mistype(p, "max_history_frames", "8"),
@@ -147,3 +160,17 @@ def test_resume_refuses_other_data_naming_the_dataset(run, datasets):
     )
     with pytest.raises(ConfigError, match=match):
         train(_config(swapped, run, resume=True))
+
+
+def test_resume_on_another_process_count_says_so_and_continues_exactly(run, trained, datasets, capsys):
+    """The data order and the per-step results do not depend on the process count, so a run saved on 2
+    processes resumes on 1 with a note (never silently), to the same parameters."""
+    state = run / ckpt.CHECKPOINTS / STEP2 / ckpt.TRAIN_STATE
+    shutil.rmtree(run / ckpt.CHECKPOINTS / STEP4)
+    (run / ckpt.CHECKPOINTS / ckpt.LAST).write_text(STEP2)
+    _mistype(state, "world_size", 2)
+    train(_config(datasets, run, resume=True))
+    assert "note: resuming on 1 processes (saved on 2)" in capsys.readouterr().err
+    resumed = load_file(run / ckpt.CHECKPOINTS / STEP4 / "model.safetensors")
+    straight = load_file(trained / ckpt.CHECKPOINTS / STEP4 / "model.safetensors")
+    assert all(resumed[k].equal(straight[k]) for k in straight)

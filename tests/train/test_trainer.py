@@ -185,13 +185,15 @@ def test_invalid_train_configs_fail_at_parse_time_listing_valid_choices(args, ma
 
 def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datasets, tmp_path):
     """torchrun with 2 processes (one thread each) against 1 process accumulating 2 micro-batches: the
-    same global batches, so the same parameters (up to the order of the gradient sums)."""
-    one = _config(datasets, tmp_path / "one", steps=2, grad_accum=2, save_every=0)
+    same global batches, so the same parameters after every step (up to the order of the gradient sums),
+    identical on both ranks; only rank 0 writes (the two run directories hold the same files, each metrics
+    row once)."""
+    one = _config(datasets, tmp_path / "one", steps=2, grad_accum=2, save_every=1)
     train(one)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
            "-m", "onevla.tools.cli", "train", "--preset", "tiny", "--data", *datasets, "--out",
            str(tmp_path / "two"), "--steps", "2", "--batch-size", "4", "--image-size", "32", "--cameras",
-           "third_person", "wrist", "--save-every", "0", "--val-every", "0", "--log-every", "1",
+           "third_person", "wrist", "--save-every", "1", "--val-every", "0", "--log-every", "1",
            "--val-episodes", "0.25", "--warmup-steps", "1", "--no-progress", "--no-tensorboard",
            "--threads", "1"]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -200,7 +202,12 @@ def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datas
     digests = [json.loads(line) for line in out.stdout.splitlines() if line.startswith('{"rank"')]
     assert sorted(d["rank"] for d in digests) == [0, 1]
     assert digests[0]["param_digest"] == digests[1]["param_digest"]  # identical on both ranks
-    _assert_same_params(_params(tmp_path / "one", 2), _params(tmp_path / "two", 2), atol=1e-6)
+    for step in (1, 2):
+        _assert_same_params(_params(tmp_path / "one", step), _params(tmp_path / "two", step), atol=1e-6)
+    files = [sorted(p.relative_to(run).as_posix() for p in run.rglob("*")) for run in (tmp_path / "one",
+             tmp_path / "two")]  # fmt: skip
+    assert files[0] == files[1]
+    assert [r["step"] for r in _train_rows(tmp_path / "two")] == [1, 2]
 
 
 def _val_model(datasets):
