@@ -36,20 +36,6 @@ def _physics_state(model, data) -> np.ndarray:
     return state
 
 
-@pytest.fixture(scope="module")
-def bridge():
-    """The real Bridge scene after a few steps, so the arm is off its keyframe."""
-    env = gym.make(BRIDGE_ID, image_size=56, cameras=(C.CAM_THIRD_PERSON,))
-    env.reset(seed=3)
-    action = np.zeros(C.ACTION_DIM, dtype=np.float32)
-    action[C.ACTION_NAMES.index("dx")] = 0.02
-    action[C.ACTION_NAMES.index("dyaw")] = 0.2
-    for _ in range(3):
-        env.step(action)
-    yield env.unwrapped
-    env.close()
-
-
 def test_export_episode_of_a_manipulation_env_writes_what_export_html_writes(bridge, tmp_path):
     model, data = bridge.model, bridge.data
     states = [_physics_state(model, data)] * 2

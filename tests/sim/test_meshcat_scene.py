@@ -10,7 +10,6 @@ import socket
 import subprocess
 import urllib.request
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
@@ -169,20 +168,6 @@ def _commands_by_path(commands: list[dict]) -> dict[str, dict]:
 @pytest.fixture(scope="module")
 def all_types():
     return _all_types_scene()
-
-
-@pytest.fixture(scope="module")
-def bridge():
-    """The real Bridge scene after a few expert-free steps, so the arm is off its keyframe."""
-    env = gym.make(BRIDGE_ID, image_size=56, cameras=(C.CAM_THIRD_PERSON,))
-    env.reset(seed=3)
-    action = np.zeros(C.ACTION_DIM, dtype=np.float32)
-    action[C.ACTION_NAMES.index("dx")] = 0.02
-    action[C.ACTION_NAMES.index("dyaw")] = 0.2
-    for _ in range(3):
-        env.step(action)
-    yield env.unwrapped
-    env.close()
 
 
 def test_every_geom_type_lands_on_mujocos_pose_and_extent(all_types):

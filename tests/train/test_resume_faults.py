@@ -11,38 +11,20 @@ from pathlib import Path
 
 import pytest
 from safetensors.torch import load_file
-from train_helpers import write_dataset
+from train_helpers import train_config
 
 from onevla.errors import CheckpointError, ConfigError
 from onevla.train import checkpoint as ckpt
-from onevla.train.config import TrainConfig
 from onevla.train.trainer import METRICS_FILE, train
 
 STEP2, STEP4 = ckpt.step_dir_name(2), ckpt.step_dir_name(4)
-
-
-def _config(datasets, out, **overrides) -> TrainConfig:
-    base = dict(
-        preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, image_size=32,
-        cameras=("third_person", "wrist"), save_every=2, val_every=0, log_every=1, val_episodes=0.25,
-        warmup_steps=1, progress=False, tensorboard=False, threads=1,
-    )  # fmt: skip
-    return TrainConfig(**{**base, **overrides})
-
-
-@pytest.fixture(scope="module")
-def datasets(tmp_path_factory):
-    root = tmp_path_factory.mktemp("data")
-    write_dataset(root / "mani", [6] * 4, "mani", seed=0)
-    write_dataset(root / "navi", [6] * 4, "navi", seed=10)
-    return (str(root / "mani"), str(root / "navi"))
 
 
 @pytest.fixture(scope="module")
 def trained(datasets, tmp_path_factory):
     """A finished 4-step run with checkpoints at steps 2 and 4."""
     run = tmp_path_factory.mktemp("run") / "run"
-    train(_config(datasets, run))
+    train(train_config(datasets, run))
     return run
 
 
@@ -118,7 +100,7 @@ def test_a_damaged_last_checkpoint_is_named_and_the_previous_complete_one_is_res
 def test_train_resume_falls_back_past_a_damaged_checkpoint_and_continues_exactly(run, trained, datasets):
     _cut(run / ckpt.CHECKPOINTS / STEP4 / "model.safetensors")
     with pytest.warns(UserWarning, match=rf"resuming from \S*{STEP2}"):
-        train(_config(datasets, run, resume=True))
+        train(train_config(datasets, run, resume=True))
     resumed = load_file(run / ckpt.CHECKPOINTS / STEP4 / "model.safetensors")
     straight = load_file(trained / ckpt.CHECKPOINTS / STEP4 / "model.safetensors")
     assert resumed.keys() == straight.keys()
@@ -130,7 +112,7 @@ def test_resume_with_no_complete_checkpoint_is_an_error_naming_each(run, dataset
     _cut(run / ckpt.CHECKPOINTS / STEP2 / "train_state.json")
     match = rf"(?s)holds no complete checkpoint: .*{STEP4}/model\.safetensors.*{STEP2}/train_state\.json"
     with pytest.raises(CheckpointError, match=match):
-        train(_config(datasets, run, resume=True))
+        train(train_config(datasets, run, resume=True))
 
 
 def test_a_metrics_line_cut_short_by_a_kill_is_skipped_and_the_resume_continues(run, datasets):
@@ -138,7 +120,7 @@ def test_a_metrics_line_cut_short_by_a_kill_is_skipped_and_the_resume_continues(
     with (run / METRICS_FILE).open("a") as f:
         f.write('{"step": 5, "loss": 0.')  # the kill came mid-write
     with pytest.warns(UserWarning, match="skipped 1 line"):
-        summary = train(_config(datasets, run, resume=True))
+        summary = train(train_config(datasets, run, resume=True))
     assert summary["step"] == 4
     assert (run / METRICS_FILE).read_text() == rows  # the cut line is gone, every whole one kept
 
@@ -149,7 +131,7 @@ def test_resume_accepts_the_same_data_by_other_paths_and_a_moved_run(run, datase
     mani, navi = (Path(d) for d in datasets)
     monkeypatch.chdir(mani.parent)
     spelled = (f"./{mani.name}/", str(shutil.copytree(navi, tmp_path / "navi-copy")))  # relative; a copy
-    summary = train(_config(spelled, moved, resume=True))
+    summary = train(train_config(spelled, moved, resume=True))
     assert summary["step"] == 4 and summary["run"] == str(moved)
 
 
@@ -159,7 +141,7 @@ def test_resume_refuses_other_data_naming_the_dataset(run, datasets):
         rf"dataset 0 {re.escape(datasets[1])} is not the data the run trained on \({re.escape(datasets[0])}\)"
     )
     with pytest.raises(ConfigError, match=match):
-        train(_config(swapped, run, resume=True))
+        train(train_config(swapped, run, resume=True))
 
 
 def test_resume_on_another_process_count_says_so_and_continues_exactly(run, trained, datasets, capsys):
@@ -169,7 +151,7 @@ def test_resume_on_another_process_count_says_so_and_continues_exactly(run, trai
     shutil.rmtree(run / ckpt.CHECKPOINTS / STEP4)
     (run / ckpt.CHECKPOINTS / ckpt.LAST).write_text(STEP2)
     _mistype(state, "world_size", 2)
-    train(_config(datasets, run, resume=True))
+    train(train_config(datasets, run, resume=True))
     assert "note: resuming on 1 processes (saved on 2)" in capsys.readouterr().err
     resumed = load_file(run / ckpt.CHECKPOINTS / STEP4 / "model.safetensors")
     straight = load_file(trained / ckpt.CHECKPOINTS / STEP4 / "model.safetensors")

@@ -8,32 +8,14 @@ from pathlib import Path
 import pytest
 import torch
 from safetensors.torch import load_file
-from train_helpers import write_dataset
+from train_helpers import train_config
 
 from onevla.errors import ConfigError
 from onevla.train import checkpoint as ckpt
-from onevla.train.config import TrainConfig, stages
+from onevla.train.config import stages
 from onevla.train.trainer import METRICS_FILE, train
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def datasets(tmp_path_factory):
-    """A manipulation and a navigation-shaped dataset, 4 episodes of 6 frames each, with VQA rows."""
-    root = tmp_path_factory.mktemp("data")
-    write_dataset(root / "mani", [6] * 4, "mani", seed=0)
-    write_dataset(root / "navi", [6] * 4, "navi", seed=10)
-    return (str(root / "mani"), str(root / "navi"))
-
-
-def _config(datasets, out, **overrides) -> TrainConfig:
-    base = dict(
-        preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, image_size=32,
-        cameras=("third_person", "wrist"), save_every=2, val_every=0, log_every=1, val_episodes=0.25,
-        warmup_steps=1, progress=False, tensorboard=False, threads=1,
-    )  # fmt: skip
-    return TrainConfig(**{**base, **overrides})
 
 
 def _params(run: Path, step: int) -> dict[str, torch.Tensor]:
@@ -52,9 +34,9 @@ def _assert_same_params(a: dict, b: dict, atol: float = 0.0) -> None:
 
 
 def test_killed_and_resumed_run_equals_a_straight_run(datasets, tmp_path):
-    straight = _config(datasets, tmp_path / "straight")
+    straight = train_config(datasets, tmp_path / "straight")
     train(straight)
-    broken = _config(datasets, tmp_path / "broken")
+    broken = train_config(datasets, tmp_path / "broken")
     train(broken, until_step=3)  # killed after step 3: the last checkpoint is step 2
     assert ckpt.last_checkpoint(tmp_path / "broken").name == ckpt.step_dir_name(2)
     train(dataclasses.replace(broken, resume=True))
@@ -68,7 +50,7 @@ def test_killed_and_resumed_run_equals_a_straight_run(datasets, tmp_path):
 
 
 def test_crash_during_save_leaves_the_previous_checkpoint_usable(datasets, tmp_path, monkeypatch):
-    config = _config(datasets, tmp_path / "run")
+    config = train_config(datasets, tmp_path / "run")
     real_save = torch.save
     calls = []
 
@@ -92,7 +74,7 @@ def test_crash_during_save_leaves_the_previous_checkpoint_usable(datasets, tmp_p
 
 def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
     shares = dict(stage_fractions=(1, 1, 1), cot_prob=1.0, vqa_share=0.5)
-    config = _config(datasets, tmp_path / "run", steps=6, batch_size=8, save_every=0, **shares)
+    config = train_config(datasets, tmp_path / "run", steps=6, batch_size=8, save_every=0, **shares)
     plan = stages(config.resolved())
     assert [s.steps for s in plan] == [2, 2, 2] and plan[0].mix.navi == 0 and plan[1].mix.navi > 0
     train(config)
@@ -108,7 +90,7 @@ def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
 
 
 def test_single_stage_and_single_task_ablations(datasets):
-    base = _config(datasets, "unused", steps=10)
+    base = train_config(datasets, "unused", steps=10)
     single = stages(dataclasses.replace(base, single_stage=True).resolved())
     assert len(single) == 1 and single[0].steps == 10 and single[0].mix.navi > 0 and single[0].cot_prob > 0
     mani_only = stages(dataclasses.replace(base, tasks="mani").resolved())
@@ -149,8 +131,8 @@ def test_learning_rate_groups_hold_the_configured_rates(tower):
 
 def test_resume_without_a_checkpoint_or_with_another_batch_size_is_refused(datasets, tmp_path):
     with pytest.raises(ConfigError, match="no complete checkpoint"):
-        train(_config(datasets, tmp_path / "empty", resume=True))
-    config = _config(datasets, tmp_path / "run", steps=2)
+        train(train_config(datasets, tmp_path / "empty", resume=True))
+    config = train_config(datasets, tmp_path / "run", steps=2)
     train(config)
     with pytest.raises(ConfigError, match="batch_size 4 -> 8"):
         train(dataclasses.replace(config, batch_size=8, resume=True))
@@ -159,7 +141,7 @@ def test_resume_without_a_checkpoint_or_with_another_batch_size_is_refused(datas
 
 
 def test_checkpoint_state_loads_without_unpickling(datasets, tmp_path):
-    config = _config(datasets, tmp_path / "run", steps=2)
+    config = train_config(datasets, tmp_path / "run", steps=2)
     train(config)
     last = ckpt.last_checkpoint(tmp_path / "run")
     state = torch.load(last / ckpt.TRAINER_STATE, weights_only=True)  # raises on any pickled object
@@ -188,7 +170,7 @@ def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datas
     same global batches, so the same parameters after every step (up to the order of the gradient sums),
     identical on both ranks; only rank 0 writes (the two run directories hold the same files, each metrics
     row once)."""
-    one = _config(datasets, tmp_path / "one", steps=2, grad_accum=2, save_every=1)
+    one = train_config(datasets, tmp_path / "one", steps=2, grad_accum=2, save_every=1)
     train(one)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
            "-m", "onevla.tools.cli", "train", "--preset", "tiny", "--data", *datasets, "--out",
@@ -218,7 +200,7 @@ def _val_model(datasets):
     from onevla.train.data import TrainData
     from onevla.train.trainer import model_config
 
-    config = _config(datasets, "unused").resolved()
+    config = train_config(datasets, "unused").resolved()
     mconfig = model_config(config)
     data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed)
     torch.manual_seed(0)
@@ -269,6 +251,7 @@ def test_validation_actions_see_the_prompt_without_the_chain_of_thought(datasets
 def test_state_dropout_reaches_the_models_loss_and_is_checked_there(datasets):
     from onevla.train.trainer import model_config
 
-    assert model_config(_config(datasets, "unused", state_dropout=0.25).resolved()).loss.state_dropout == 0.25
+    config = train_config(datasets, "unused", state_dropout=0.25).resolved()
+    assert model_config(config).loss.state_dropout == 0.25
     with pytest.raises(ConfigError, match="state_dropout"):
-        model_config(_config(datasets, "unused", state_dropout=-0.1).resolved())
+        model_config(train_config(datasets, "unused", state_dropout=-0.1).resolved())

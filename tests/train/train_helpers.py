@@ -47,3 +47,16 @@ def write_dataset(
         writer.write_episode(encode_episode(spec, frames), episode_meta(seed + i), vqa_rows(length))
         written.append(frames)
     return written
+
+
+def train_config(datasets, out, **overrides):
+    """A 4-step tiny training run on `datasets` into `out` (checkpoints every 2 steps, one thread, no
+    validation or TensorBoard): the trainer tests' baseline, with `overrides`."""
+    from onevla.train.config import TrainConfig
+
+    base = dict(
+        preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, image_size=32,
+        cameras=("third_person", "wrist"), save_every=2, val_every=0, log_every=1, val_episodes=0.25,
+        warmup_steps=1, progress=False, tensorboard=False, threads=1,
+    )  # fmt: skip
+    return TrainConfig(**{**base, **overrides})
