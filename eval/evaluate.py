@@ -17,7 +17,7 @@ from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.processes import stop_on_sigterm
 from onevla.sim import contracts as C
 from onevla.sim.layouts import N_BENCHMARK
-from onevla.sim.suites import get_suite
+from onevla.sim.suites import SUITES, get_suite
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,15 @@ class EvalConfig:
     episodes: int = N_BENCHMARK  # episodes per task; on the benchmark split episode i is configuration i % 24
     tasks: tuple[str, ...] = ()  # restrict to these tasks (env ids or task names); empty: the whole suite
     randomization: str = "full"  # randomisation level on the train split (none | low | full)
-    # episode cap; None: the suite's (bridge 120 as the OneVLA release, SimplerEnv uses 60; navigation 500)
+    # Evaluation protocol (docs/protocols.md); None: the suite's default. Bridge: onevla (the default: the
+    # OneVLA release's 120-step cap, a grasp is both fingers touching, success on body origins) or simpler
+    # (SimplerEnv's caps 60/60/60/120 by task, its impulse grasp test, success on centres of mass).
+    # Navigation (r2r, rxr): vln-ce, its only one (any other is an error).
+    protocol: str | None = None
+    # Episode cap in control steps for every task, overriding the protocol's. None: each task's cap under
+    # the protocol (bridge onevla 120; simpler 60, the eggplant 120; navigation 500), resolved here to that
+    # number when the run's tasks share one and left None when they differ; config.json's
+    # max_steps_by_task records each task's cap either way.
     max_steps: int | None = None
     turn_deg: float = 15.0  # [deg] navigation suites: the TURN angle (15, or 30 as the OneVLA release)
     image_size: int = 112  # [px] rendered observation size
@@ -61,10 +69,17 @@ class EvalConfig:
             raise ConfigError(f"workers must be positive; got {self.workers}")
         outdir.check_kind(self.out, "eval directory")
         suite = get_suite(self.suite)
-        if self.split is None:  # resolved here, so config.json records the split and cap actually used
+        if self.split is None:  # resolved here, so config.json records the split, protocol and cap used
             object.__setattr__(self, "split", suite.eval_split)
-        if self.max_steps is None:
-            object.__setattr__(self, "max_steps", suite.max_steps)
+        if self.protocol is None:
+            object.__setattr__(self, "protocol", suite.protocols[0])
+        if self.protocol not in suite.protocols:
+            owners = [name for name, other in SUITES.items() if self.protocol in other.protocols]
+            hint = f" ({self.protocol!r} is a protocol of suite {', '.join(owners)})" if owners else ""
+            raise ConfigError(
+                f"protocol {self.protocol!r} is not one of suite {self.suite!r}'s: "
+                f"{', '.join(suite.protocols)}{hint}"
+            )
         if self.episodes <= 0:
             raise ConfigError(f"episodes must be positive; got {self.episodes}")
         if self.media < 0:
@@ -79,6 +94,9 @@ class EvalConfig:
             )
         self.env_ids()  # validates `tasks`
         self.env_kwargs()  # validates the env fields
+        caps = set(self.max_steps_by_task().values())
+        if self.max_steps is None and len(caps) == 1:
+            object.__setattr__(self, "max_steps", caps.pop())
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of every env of the run, validated by the env's own config."""
@@ -86,6 +104,16 @@ class EvalConfig:
 
     def env_ids(self) -> list[str]:
         return list(get_suite(self.suite).select(self.tasks))
+
+    def max_steps_by_task(self) -> dict[str, int]:
+        """env id -> the episode cap  [control steps] its env resolves for this run (the protocol's cap of
+        the task, unless `max_steps` is given)."""
+        suite = get_suite(self.suite)
+        return {env_id: suite.env_config(env_id, self).max_steps for env_id in self.env_ids()}
+
+    def record(self) -> dict:
+        """The config as config.json holds it: its fields, plus each task's resolved cap."""
+        return {**dataclasses.asdict(self), "max_steps_by_task": self.max_steps_by_task()}
 
 
 def code_revision() -> str:
@@ -106,19 +134,31 @@ def code_revision() -> str:
 
 
 # Fields that decide what an episode is: a rerun into the same directory must keep them, or its finished
-# episodes (keyed by policy, env id and seed) would be counted under settings they were not run with.
-EPISODE_FIELDS = ("suite", "split", "randomization", "max_steps", "image_size", "turn_deg")
+# episodes (keyed by policy, env id and seed) would be counted under settings they were not run with. The
+# episode cap is compared task by task (max_steps_by_task), since a protocol's caps differ by task.
+EPISODE_FIELDS = ("suite", "split", "randomization", "protocol", "image_size", "turn_deg")
 
 
 def _check_same_settings(path: Path, config: EvalConfig) -> None:
     if not path.exists():
         return
     previous = json.loads(path.read_text())
+    if "protocol" not in previous:  # written before protocols existed: run as the suite's default is now
+        previous["protocol"] = get_suite(previous.get("suite", config.suite)).protocols[0]
     for name in EPISODE_FIELDS:
         if name in previous and previous[name] != getattr(config, name):
             raise ConfigError(
                 f"{path.parent} holds episodes run with {name}={previous.get(name)!r}, not "
                 f"{getattr(config, name)!r}; use another --out, or the same {name} to resume"
+            )
+    by_task = previous.get("max_steps_by_task")
+    for env_id, cap in config.max_steps_by_task().items():
+        # A config.json written before max_steps_by_task held one cap for every task.
+        before = by_task.get(env_id) if by_task is not None else previous.get("max_steps")
+        if before is not None and before != cap:
+            raise ConfigError(
+                f"{path.parent} holds episodes of {env_id} run with max_steps={before!r}, not {cap!r}; use "
+                "another --out, or the same max_steps and protocol to resume"
             )
 
 
@@ -180,7 +220,7 @@ def _evaluate(config: EvalConfig, out: Path) -> dict:
     identities = {name: policy_identity(p) for name, p in policies.items()}
     log = EpisodeLog(out / "episodes.jsonl")
     _check_same_policies(log, identities, out)
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
+    (out / "config.json").write_text(json.dumps(config.record(), indent=2) + "\n")
     for stale in ("summary.json", "table.md"):  # rewritten at the end; a failed run leaves none
         (out / stale).unlink(missing_ok=True)
     done = log.finished()
@@ -220,7 +260,9 @@ def _evaluate(config: EvalConfig, out: Path) -> dict:
         "suite": config.suite,
         "split": config.split,
         "randomization": config.randomization if config.split == "train" else "none",
-        "max_steps": config.max_steps,
+        "protocol": config.protocol,
+        "max_steps": config.max_steps,  # the cap of every task, or None where the protocol's caps differ
+        "max_steps_by_task": config.max_steps_by_task(),  # env id -> the cap its episodes ran to
         "seeds": seeds,
         "checkpoints": {name: identity for name, identity in identities.items() if ":" in name},
         "code_revision": code_revision(),

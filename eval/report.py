@@ -7,9 +7,12 @@ Layout of an eval directory:
   by a kill is ignored (and rewritten when its episode reruns); a crashed episode is retried.
 - `summary.json`: `{"tasks": {env_id: {"success_rate": ..., "episodes": ..., ...}}, "policies": {name:
   {"tasks": {...}, "average": {...}}}, ...}`; the top-level "tasks" is the first policy's (the one under
-  evaluation); every evaluated policy, baselines included, is under "policies".
+  evaluation); every evaluated policy, baselines included, is under "policies"; beside them the run's
+  settings: suite, split, protocol, max_steps (one cap, or None where the protocol's differ by task) and
+  max_steps_by_task (env id -> the cap its episodes ran to), seeds, checkpoints, code revision.
 - `table.md`: success rates laid out like the paper's Table 1 (a row per policy, a column per task, then
-  the average), followed by grasp and released-success tables.
+  the average), followed by grasp and released-success tables; every title names the suite, split and
+  evaluation protocol with its caps (docs/protocols.md).
 """
 
 import json
@@ -149,9 +152,28 @@ def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta
     return {"tasks": by_policy[policies[0]]["tasks"], "policies": by_policy, **meta, **extra}
 
 
+def _scope(summary: dict, env_ids: list[str]) -> str:
+    """What a table's numbers were measured under, for its title: "bridge, benchmark split, protocol
+    simpler: caps 60/60/60/120, SimplerEnv grasp test, centre-of-mass reference" (the caps in the table's
+    column order; "cap 120" where every task has it). A summary written before protocols names none."""
+    scope = f"{summary.get('suite', '')}, {summary.get('split', '')} split"
+    protocol = summary.get("protocol")
+    if protocol is None:
+        return scope
+    caps = summary.get("max_steps_by_task") or {}
+    caps = [str(caps[e]) for e in env_ids if e in caps]
+    rules = []
+    if caps:
+        rules.append(f"cap {caps[0]}" if len(set(caps)) == 1 else f"caps {'/'.join(caps)}")
+    if protocol in C.PROTOCOL_RULES:
+        rules.append(C.PROTOCOL_RULES[protocol])
+    return f"{scope}, protocol {protocol}" + (f": {', '.join(rules)}" if rules else "")
+
+
 def nav_markdown_table(summary: dict) -> str:
     """Navigation as in the paper's Table 1 (R2R-CE / RxR-CE columns): a row per policy and env."""
-    rows = [f"**Navigation** ({summary.get('suite', '')}, {summary.get('split', '')} split)", "",
+    env_ids = list(next(iter(summary["policies"].values()))["tasks"])
+    rows = [f"**Navigation** ({_scope(summary, env_ids)})", "",
             "| Policy | Env | " + " | ".join(c for c, _, _ in NAV_COLUMNS) + " | n |",
             "|---|---|" + "---|" * (len(NAV_COLUMNS) + 1)]  # fmt: skip
     for name, p in summary["policies"].items():
@@ -186,7 +208,7 @@ def markdown_tables(summary: dict) -> str:
     )
     for title, key in tables:
         rows = [
-            f"**{title}** ({summary.get('suite', '')}, {summary.get('split', '')} split)",
+            f"**{title}** ({_scope(summary, env_ids)})",
             "",
             header,
             rule,

@@ -5,7 +5,8 @@ mink IK once per step (see controller.py) and runs 100 physics substeps at 500 H
 Success is SimplerEnv's `put_on_in_scene` rule, evaluated every step and judged by the caller at the last
 one; episodes are truncated at `max_steps` and terminate early only when the physics diverges. Once a step
 has returned terminated or truncated, `step` raises EpisodeEndedError until `reset` (nothing moves and no
-metric changes after the end).
+metric changes after the end). The evaluation protocol (config `protocol`, docs/protocols.md) sets the cap,
+the grasp test and the reference points of the success rule.
 """
 
 from dataclasses import asdict, dataclass, field
@@ -39,6 +40,9 @@ SUBSTEPS = PHYSICS_HZ // CONTROL_HZ
 SETTLE_STEPS = 100  # physics steps after placing objects, before the first observation (0.2 s)
 MOVED_THRESHOLD = 0.03  # [m] SimplerEnv's xy displacement for "moved an object"
 SUCCESS_XY_MARGIN = 0.003  # [m] SimplerEnv's slack on the xy rule
+# SimplerEnv's WidowX grasp test (ManiSkill2_real2sim `WidowX.check_grasp`, as `put_on_in_scene` calls it).
+SIMPLER_GRASP_MIN_IMPULSE = 1e-6  # [N s] least contact impulse on a finger over one physics step
+SIMPLER_GRASP_MAX_ANGLE = 60.0  # [deg] largest angle between that impulse and the finger's opening direction
 
 
 @dataclass(frozen=True)
@@ -50,11 +54,22 @@ class BridgeEnvConfig:
     randomization: str = "full"  # training randomisation level: none | low | full
     image_size: int = 112  # [px] square images; a multiple of 28 (Qwen2.5-VL merges 14 px patches 2x2)
     cameras: tuple[str, ...] = (C.CAM_THIRD_PERSON, C.CAM_WRIST)  # which cameras are observed
-    max_steps: int = C.MANI_MAX_STEPS  # episode cap in control steps (120; SimplerEnv uses 60)
+    # Evaluation protocol (C.MANI_PROTOCOLS, docs/protocols.md): "onevla" (120-step cap, a grasp is both
+    # fingers touching, success on body origins) or "simpler" (SimplerEnv's cap of the task, its impulse
+    # grasp test, success on centres of mass).
+    protocol: str = C.PROTOCOL_ONEVLA
+    # Episode cap in control steps; None: the protocol's cap for the task (onevla 120; simpler 60, or 120 for
+    # the eggplant). A value given overrides the protocol's cap. Resolved here, so the config (and the
+    # scene description and `info`) record the cap used.
+    max_steps: int | None = None
     render_mode: str | None = None  # None or "rgb_array" (the third-person view)
 
     def __post_init__(self):
-        get_task(self.task)
+        task = get_task(self.task)
+        if self.protocol not in C.MANI_PROTOCOLS:
+            raise ConfigError(f"protocol must be one of {', '.join(C.MANI_PROTOCOLS)}; got {self.protocol!r}")
+        if self.max_steps is None:
+            object.__setattr__(self, "max_steps", task.max_steps(self.protocol))
         check_split_and_level(self.split, self.randomization)
         if self.image_size <= 0 or self.image_size % 28:
             raise ConfigError(
@@ -148,6 +163,9 @@ class BridgeEnv(gym.Env):
         self._table_geom = m.geom("table").id
         self._ready_key = m.key("ready").id
         self._ramp = np.arange(1, SUBSTEPS + 1) / SUBSTEPS  # fraction of the way to the new joint targets
+        # What the protocol changes in the metrics (evaluate): the onevla protocol's path is today's.
+        self._com_reference = self.config.protocol == C.PROTOCOL_SIMPLER  # success on centres of mass
+        self._impulse_grasp = self.config.protocol == C.PROTOCOL_SIMPLER  # SimplerEnv's grasp test
 
     def _is_descendant(self, body: int, root: int) -> bool:
         while body != 0:
@@ -186,9 +204,14 @@ class BridgeEnv(gym.Env):
         self._track.ik_failures += not ik.ok
         self._write_ctrl()
         warnings_before = warning_counts(d)
-        # The joint targets move linearly from the previous command to the new one over the control period
-        # (ManiSkill's interpolating PD controller): a jump would kick the wrist hard enough to shake a
-        # grasped object out of the fingers.
+        # The joint targets move linearly from the previous command to the new one over the control period.
+        # A deviation from SimplerEnv: its arm_pd_ee_target_delta_pose_align2 sets the new joint targets at
+        # once (ManiSkill's PD controllers interpolate only with `interpolate=True`, which that mode leaves
+        # off). Our servos are damped far less than SimplerEnv's tuned drives (kv 15-100 against 150-330
+        # N m s/rad, sim/robots/widowx.py), so a jump of the target kicks the wrist hard enough to shake a
+        # grasped object out of the fingers or shift it in them. Measured (docs/protocols.md): with the
+        # targets set at once the scripted expert's benchmark success falls from 100 % to 83 % (spoon, drops)
+        # and 54 % (stack, the cube slides 2 cm in the grip and misses the yellow one).
         ramp = q_from + np.outer(self._ramp, self.controller.q_cmd - q_from)  # (SUBSTEPS, n_arm)
         for q_substep in ramp:
             d.ctrl[self._arm_act] = q_substep
@@ -309,6 +332,12 @@ class BridgeEnv(gym.Env):
         p, R = self._T_base()
         return R.T @ (self.data.xpos[self._body[name]] - p)
 
+    def _com_pos_base(self, name: str) -> np.ndarray:
+        """An object's centre of mass  [m], base frame (SimplerEnv's `source_obj_pose` / `target_obj_pose`
+        transform the actor's pose by its `cmass_local_pose`)."""
+        p, R = self._T_base()
+        return R.T @ (self.data.xipos[self._body[name]] - p)
+
     def image_keypoints(self) -> np.ndarray:
         """Privileged truth for training: the source's, the target's and the tool centre's (x, y) in the
         KEYPOINT_CAMERA image, normalised to [-1, 1] (x rightward, y downward), in C.KEYPOINT_NAMES order.
@@ -371,17 +400,79 @@ class BridgeEnv(gym.Env):
         touching = self._contacts_of(self._body[name])
         return (self._left_finger in touching) + (self._right_finger in touching)
 
+    def finger_impulses(self, name: str) -> np.ndarray:
+        """The contact impulses ON the left and the right finger from object `name` over one physics step, in
+        world axes  [N s]: SimplerEnv's `get_pairwise_contact_impulse(contacts, finger_link, actor)`.
+        MuJoCo's contact force acts on geom2 along the contact normal (frame row 0, from geom1 to geom2), so
+        the force on a finger is +f where the finger is geom2 and -f where it is geom1.  -> (2, 3)"""
+        m, d = self.model, self.data
+        bodies = m.geom_bodyid[d.contact.geom[: d.ncon]]  # (ncon, 2)
+        source, left, right = self._body[name], self._left_finger, self._right_finger
+        source_first = bodies[:, 0] == source  # then the finger, if any, is geom2
+        other = np.where(source_first, bodies[:, 1], bodies[:, 0])
+        touching = source_first | (bodies[:, 1] == source)
+        pairs = np.flatnonzero(
+            touching & ((other == left) | (other == right)) & (d.contact.efc_address[: d.ncon] >= 0)
+        )
+        impulses = np.zeros((2, 3))  # an excluded contact (efc_address -1) has no force
+        if pairs.size == 0:
+            return impulses
+        force = np.zeros((pairs.size, 6))  # contact frame: normal, two tangents, then torques
+        for row, i in enumerate(pairs):
+            mujoco.mj_contactForce(m, d, int(i), force[row])
+        frames = d.contact.frame[pairs].reshape(-1, 3, 3)  # rows: the normal and tangents in world axes
+        force_world = np.einsum("kij,ki->kj", frames, force[:, :3])  # frame.T @ f, contact by contact
+        on_finger = (
+            force_world * np.where(source_first[pairs], 1.0, -1.0)[:, None]
+        )  # + if the finger is geom2
+        impulses[0] = on_finger[other[pairs] == left].sum(axis=0)
+        impulses[1] = on_finger[other[pairs] == right].sum(axis=0)
+        return impulses * m.opt.timestep
+
+    def simpler_grasp(self, name: str) -> bool:
+        """SimplerEnv's WidowX grasp test (ManiSkill2_real2sim `WidowX.check_grasp(actor, min_impulse=1e-6,
+        max_angle=60)`): each finger's contact impulse from the object is at least
+        SIMPLER_GRASP_MIN_IMPULSE and within SIMPLER_GRASP_MAX_ANGLE of that finger's opening direction,
+        which is its body's +y axis for the left finger and -y for the right one (the fingers slide along
+        their body y axes, the left to +y and the right to -y as they open; sim/robots/widowx.py). The object
+        pushing a finger open is a grasp; fingertips pressing down on it are not (their impulse is about 90
+        degrees from the opening direction), though both fingers touch it."""
+        d = self.data
+        openings = (
+            d.xmat[self._left_finger].reshape(3, 3)[:, 1],
+            -d.xmat[self._right_finger].reshape(3, 3)[:, 1],
+        )
+        for impulse, opening in zip(self.finger_impulses(name), openings, strict=True):
+            norm = np.linalg.norm(impulse)
+            if norm < SIMPLER_GRASP_MIN_IMPULSE:
+                return False
+            angle = np.degrees(np.arccos(np.clip(impulse @ opening / norm, -1.0, 1.0)))  # opening: unit
+            if angle > SIMPLER_GRASP_MAX_ANGLE:
+                return False
+        return True
+
     def evaluate(self) -> dict:
-        """SimplerEnv's put-on metrics for the current state (DESIGN.md 3.3)."""
+        """SimplerEnv's put-on metrics for the current state (docs/protocols.md), under the config's protocol:
+        the success rule's reference points are the body origins (onevla) or the centres of mass (simpler),
+        and a grasp is both fingers touching the source (onevla) or SimplerEnv's impulse test (simpler). The
+        moved-object metrics use body origins under both (SimplerEnv's `obj.pose.p`)."""
         t, track = self.task, self._track
         src, tgt = self._body_pos_base(t.source), self._body_pos_base(t.target)
+        if self._com_reference:
+            src_ref, tgt_ref = self._com_pos_base(t.source), self._com_pos_base(t.target)
+        else:
+            src_ref, tgt_ref = src, tgt
         touching = self._contacts_of(self._body[t.source])
-        xy_ok = np.linalg.norm(src[:2] - tgt[:2]) <= np.linalg.norm(track.target_half[:2]) + SUCCESS_XY_MARGIN
-        dz = src[2] - tgt[2]
+        xy_dist = np.linalg.norm(src_ref[:2] - tgt_ref[:2])
+        xy_ok = xy_dist <= np.linalg.norm(track.target_half[:2]) + SUCCESS_XY_MARGIN
+        dz = src_ref[2] - tgt_ref[2]
         z_ok = 0 < dz and dz - track.target_half[2] - track.source_half[2] <= t.z_tolerance
         contact_ok = not t.exclusive_contact or touching <= {self._body[t.target], *self._robot_bodies}
         on_target = bool(xy_ok and z_ok and contact_ok)
-        grasped = self._left_finger in touching and self._right_finger in touching  # fingers_touching == 2
+        if self._impulse_grasp:
+            grasped = self.simpler_grasp(t.source)
+        else:
+            grasped = self._left_finger in touching and self._right_finger in touching  # fingers_touching 2
         src_moved = float(np.linalg.norm(src[:2] - track.source_start[:2]))
         tgt_moved = float(np.linalg.norm(tgt[:2] - track.target_start[:2]))
         return {
@@ -418,6 +509,8 @@ class BridgeEnv(gym.Env):
             C.INFO_ELAPSED_STEPS: track.steps,
             C.INFO_FAILURE_REASON: C.FAIL_DIVERGED if diverged else None,
             C.INFO_EPISODE_SEED: self.episode_seed,
+            C.INFO_PROTOCOL: self.config.protocol,
+            C.INFO_MAX_STEPS: self.config.max_steps,
             C.INFO_CONFIG_INDEX: self.layout.config_index if self.layout else None,
             C.INFO_INSTRUCTION: self.layout.instruction if self.layout else "",
         }

@@ -93,6 +93,8 @@ INFO_CONFIG_INDEX = "config_index"  # benchmark configuration, None on the train
 INFO_INSTRUCTION = "instruction"
 INFO_FAILURE_REASON = "failure_reason"  # None, or one of the FAIL_* values
 INFO_EPISODE_SEED = "episode_seed"
+INFO_PROTOCOL = "protocol"  # manipulation: the evaluation protocol the env judges by (MANI_PROTOCOLS)
+INFO_MAX_STEPS = "max_steps"  # manipulation: the episode cap in control steps the env truncates at
 
 # Failure reasons of an episode.
 FAIL_DIVERGED = "diverged"  # the physics blew up
@@ -118,9 +120,24 @@ NAV_METRIC_KEYS = (INFO_DISTANCE_TO_GOAL, INFO_ORACLE_SUCCESS, INFO_PATH_LENGTH,
                    INFO_SDTW, INFO_REFERENCE_LENGTH)  # fmt: skip
 SUCCESS_WEIGHTED_KEYS = (INFO_SPL, INFO_SDTW)  # 0 in a failed episode's result (a crash or a NaN action too)
 
-# Episode caps (DESIGN.md 3.3): the OneVLA release's 120 steps; SimplerEnv's 60 as an option.
+# --- Evaluation protocols (docs/protocols.md) ------------------------------------------------------------
+# Manipulation: what an episode's cap, grasp test and success reference point are. "onevla": the OneVLA
+# release's 120-step cap for every task, a grasp is both fingers touching the source, the success rule on
+# body origins. "simpler": SimplerEnv's cap of each task (a field of the task, sim/tasks/), its WidowX impulse
+# grasp test, the success rule on centres of mass. Navigation has one protocol, VLN-CE's.
+PROTOCOL_ONEVLA = "onevla"
+PROTOCOL_SIMPLER = "simpler"
+PROTOCOL_VLN_CE = "vln-ce"
+MANI_PROTOCOLS = (PROTOCOL_ONEVLA, PROTOCOL_SIMPLER)  # the first is the default
+PROTOCOL_RULES = {  # protocol -> its grasp test and reference point in words (the report's table titles)
+    PROTOCOL_ONEVLA: "grasp = both fingers touching, body-origin reference",
+    PROTOCOL_SIMPLER: "SimplerEnv grasp test, centre-of-mass reference",
+    PROTOCOL_VLN_CE: "VLN-CE's success rule",
+}
+
+# Episode caps (docs/protocols.md): the OneVLA release's 120 steps for every manipulation task; SimplerEnv's
+# own cap of each task is `BridgeTask.simpler_max_steps` (60, or 120 for the eggplant).
 MANI_MAX_STEPS = 120
-SIMPLER_MAX_STEPS = 60
 # Navigation (DESIGN.md 3.4): VLN-CE's cap; the OneVLA release's early stop forces STOP after 200 steps or
 # after 25 steps without progress toward the goal (options of the nav envs).
 NAV_MAX_STEPS = 500

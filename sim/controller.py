@@ -2,12 +2,25 @@
 
 SimplerEnv's `arm_pd_ee_target_delta_pose_align2` convention: each action's translation is added in
 base-frame axes and its rotation applied in base-frame axes about the end-effector origin, both onto the
-previous *target* pose (`p_tgt += d`, `R_tgt = R(droll, dpitch, dyaw) @ R_tgt`, R extrinsic x-y-z). The
-target is clamped to stay within `CLAMP_RADIUS` of the measured tool centre, so it cannot run away while
-the arm is blocked. Each control step solves IK on a robot-only model (its world frame is the robot base
-frame) starting from the previous joint command, and writes joint position targets. A solve that reaches
-the target within tolerance, or at least brings the tool closer ("ik_partial"), is taken; one that does not
-(an unreachable target) or has no solution (an infeasible QP) holds the previous command and flags the step.
+previous *target* pose (`p_tgt += d`, `R_tgt = R(droll, dpitch, dyaw) @ R_tgt`, R extrinsic x-y-z). Each
+control step solves IK on a robot-only model (its world frame is the robot base frame) starting from the
+previous joint command, and writes joint position targets. A solve that reaches the target within
+tolerance, or at least brings the tool closer ("ik_partial"), is taken; one that does not (an unreachable
+target) or has no solution (an infeasible QP) holds the previous command and flags the step.
+
+Where this deviates from ManiSkill's controller behind that mode (docs/protocols.md lists them all):
+- The target is clamped to stay within CLAMP_RADIUS and CLAMP_ANGLE of the measured tool pose; ManiSkill
+  accumulates `use_target` deltas without bound. Why: while the arm is blocked (pressed on the table or an
+  object, or at the edge of its reach) an unbounded target runs away, and the arm, once free, lunges at it;
+  with the clamp the target stays within 4 cm and 0.5 rad of the arm. The scripted expert does not show
+  it: its targets never lead that far (its 4 x 24 benchmark episodes succeed with the clamp off too).
+- The caller (bridge_env.py) ramps the joint targets linearly over the control period's physics substeps;
+  ManiSkill sets them at once in this mode (its PD controllers interpolate only with `interpolate=True`).
+  Why: our servos are damped less than SimplerEnv's tuned drives, and a step of the target shakes a held
+  object loose (measured in docs/protocols.md).
+- One differential-IK step per control step from the previous command (the residual carries over);
+  ManiSkill solves IK to convergence (up to 100 iterations) from the measured joints and, on failure,
+  holds the measured joints.
 """
 
 from dataclasses import dataclass

@@ -25,10 +25,18 @@ class Suite:
     native_action: Callable  # expert step -> (native_action_dim,) float32
     # How eval and generate configure the suite's envs: which of their fields become env keyword arguments,
     # the env's config class that checks them, and the defaults where those fields are left unset (None).
-    env_fields: tuple[str, ...] = ("split", "randomization", "image_size", "max_steps")
-    check_env_kwargs: Callable | None = None  # kwargs -> None, raising ConfigError (the env config's checks)
+    # A field the config leaves None, or does not have, takes the env config's default. `onevla generate`
+    # has no `protocol`: the protocol is a rule of evaluation, so demonstrations are recorded (and kept for
+    # the expert's success, at generate's own cap) under the envs' default, onevla; `onevla eval` passes its
+    # protocol.
+    env_fields: tuple[str, ...] = ("split", "randomization", "image_size", "max_steps", "protocol")
+    # kwargs -> the env's config, raising ConfigError (the env config's checks)
+    check_env_kwargs: Callable | None = None
     eval_split: str = "benchmark"  # `onevla eval`'s default split
-    max_steps: int = C.MANI_MAX_STEPS  # default episode cap
+    max_steps: int = C.MANI_MAX_STEPS  # default episode cap of `onevla generate`
+    # Evaluation protocols the suite is judged under, the first the default (contracts.MANI_PROTOCOLS;
+    # docs/protocols.md). Navigation has VLN-CE's only, which its envs do not take as a field.
+    protocols: tuple[str, ...] = C.MANI_PROTOCOLS
     # Final-step info keys of an episode result: booleans (rates) and numbers (means) (eval/rollout.py).
     result_flags: tuple[str, ...] = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER,
                                      C.INFO_MOVED_CORRECT, C.INFO_MOVED_WRONG)  # fmt: skip
@@ -37,10 +45,18 @@ class Suite:
     def env_kwargs(self, config) -> dict:
         """The env keyword arguments of an eval or generate `config` (its fields named in env_fields),
         checked by the env's own config."""
-        kwargs = {name: getattr(config, name) for name in self.env_fields}
+        kwargs = {name: getattr(config, name, None) for name in self.env_fields}
+        kwargs = {name: value for name, value in kwargs.items() if value is not None}
         if self.check_env_kwargs is not None:
             self.check_env_kwargs(kwargs)
         return kwargs
+
+    def env_config(self, env_id: str, config):
+        """The config env `env_id` of the suite is built with from an eval or generate `config`, resolved
+        (the episode cap the protocol sets, for one): its registered keywords plus `env_kwargs(config)`."""
+        import gymnasium as gym
+
+        return self.check_env_kwargs({**gym.spec(env_id).kwargs, **self.env_kwargs(config)})
 
     def select(self, tasks: tuple[str, ...] = ()) -> tuple[str, ...]:
         """The env ids named by `tasks` (env ids or task names), in the order given; all of them if empty."""
@@ -68,10 +84,10 @@ def _bridge_expert(env, noise_pos: float, noise_rot: float, p_random: float = 0.
     return BridgeExpert(env, ExpertConfig(noise_pos=noise_pos, noise_rot=noise_rot))
 
 
-def _check_bridge_kwargs(kwargs: dict) -> None:
+def _check_bridge_kwargs(kwargs: dict):
     from onevla.sim.bridge_env import BridgeEnvConfig
 
-    env_config(BridgeEnvConfig, kwargs)
+    return env_config(BridgeEnvConfig, kwargs)
 
 
 def _nav_expert(env, noise_pos: float = 0.0, noise_rot: float = 0.0, p_random: float = 0.0):
@@ -86,10 +102,10 @@ def _nav_native(step) -> np.ndarray:
     return np.array([step.command], dtype=np.float32)
 
 
-def _check_nav_kwargs(kwargs: dict) -> None:
+def _check_nav_kwargs(kwargs: dict):
     from onevla.sim.nav.nav_env import NavEnvConfig
 
-    env_config(NavEnvConfig, kwargs)
+    return env_config(NavEnvConfig, kwargs)
 
 
 def _nav_suite(name: str) -> Suite:
@@ -106,6 +122,7 @@ def _nav_suite(name: str) -> Suite:
         check_env_kwargs=_check_nav_kwargs,
         eval_split="val_unseen",
         max_steps=C.NAV_MAX_STEPS,
+        protocols=(C.PROTOCOL_VLN_CE,),
         result_flags=(C.INFO_SUCCESS, C.INFO_ORACLE_SUCCESS),
         result_values=(
             C.INFO_DISTANCE_TO_GOAL,

@@ -2,6 +2,8 @@
 
 from dataclasses import dataclass
 
+from onevla.sim import contracts as C
+
 
 @dataclass(frozen=True)
 class BridgeTask:
@@ -12,10 +14,17 @@ class BridgeTask:
     target: str
     instruction: str  # SimplerEnv's wording, used on the benchmark split
     paraphrases: tuple[str, ...]  # further wordings drawn on the training split
+    # [control steps] SimplerEnv's episode cap for this task (the `max_episode_steps` its env is registered
+    # with), the cap of the "simpler" protocol; the "onevla" protocol caps every task at C.MANI_MAX_STEPS.
+    simpler_max_steps: int
     z_tolerance: float = 0.02  # [m] SimplerEnv's bound on the vertical gap (0.06 for the basket)
     exclusive_contact: bool = False  # the source may touch only the target and the robot to succeed
     source_yaws: tuple[float, float] = (0.0, 1.5707963)  # [rad] the two benchmark yaws of the source
     place_clearance: float = 0.02  # [m] the expert releases this far above the target's top
+
+    def max_steps(self, protocol: str) -> int:
+        """The episode cap  [control steps] under evaluation `protocol` (C.MANI_PROTOCOLS)."""
+        return self.simpler_max_steps if protocol == C.PROTOCOL_SIMPLER else C.MANI_MAX_STEPS
 
     def env_id(self, robot: str = "WidowX") -> str:
         return f"OneVLA/{robot}-{self.name}-v0"

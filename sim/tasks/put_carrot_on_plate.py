@@ -12,5 +12,6 @@ TASK = BridgeTask(
         "place the carrot onto the plate",
         "move the carrot to the plate",
     ),
+    simpler_max_steps=60,  # SimplerEnv's PutCarrotOnPlateInScene-v0
     exclusive_contact=True,
 )

@@ -12,6 +12,7 @@ TASK = BridgeTask(
         "place the eggplant into the yellow basket",
         "drop the eggplant into the basket",
     ),
+    simpler_max_steps=120,  # SimplerEnv's PutEggplantInBasketScene-v0 (twice the other tasks')
     z_tolerance=0.06,
     place_clearance=0.06,
 )

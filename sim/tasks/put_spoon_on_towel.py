@@ -8,4 +8,5 @@ TASK = BridgeTask(
     target="towel",
     instruction="put the spoon on the towel",
     paraphrases=("place the spoon onto the towel", "move the spoon to the towel", "put spoon on towel"),
+    simpler_max_steps=60,  # SimplerEnv's PutSpoonOnTableClothInScene-v0
 )

@@ -13,6 +13,7 @@ TASK = BridgeTask(
         "place the green cube on the yellow cube",
         "stack the green cube on the yellow cube",
     ),
+    simpler_max_steps=60,  # SimplerEnv's StackGreenCubeOnYellowCubeInScene-v0
     exclusive_contact=True,
     source_yaws=(0.0, 0.7853982),  # a cube is symmetric under a quarter turn: the second yaw is 45 degrees
     place_clearance=0.012,

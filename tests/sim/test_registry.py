@@ -51,6 +51,7 @@ def test_unknown_task_lists_the_valid_ones():
         ("image_size", 0, "28"),
         ("max_steps", 0, "positive"),
         ("max_steps", -5, "positive"),
+        ("protocol", "maniskill", "simpler"),
         ("cameras", ("third_person", "overhead"), "wrist"),
         ("cameras", (), "third_person"),
     ],
