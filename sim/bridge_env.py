@@ -163,9 +163,9 @@ class BridgeEnv(gym.Env):
         self._table_geom = m.geom("table").id
         self._ready_key = m.key("ready").id
         self._ramp = np.arange(1, SUBSTEPS + 1) / SUBSTEPS  # fraction of the way to the new joint targets
-        # What the protocol changes in the metrics (evaluate): the onevla protocol's path is today's.
-        self._com_reference = self.config.protocol == C.PROTOCOL_SIMPLER  # success on centres of mass
-        self._impulse_grasp = self.config.protocol == C.PROTOCOL_SIMPLER  # SimplerEnv's grasp test
+        # SimplerEnv's metrics (evaluate): success on centres of mass and its impulse grasp test; the
+        # onevla protocol keeps body origins and the contact test.
+        self._simpler_metrics = self.config.protocol == C.PROTOCOL_SIMPLER
 
     def _is_descendant(self, body: int, root: int) -> bool:
         while body != 0:
@@ -458,7 +458,7 @@ class BridgeEnv(gym.Env):
         moved-object metrics use body origins under both (SimplerEnv's `obj.pose.p`)."""
         t, track = self.task, self._track
         src, tgt = self._body_pos_base(t.source), self._body_pos_base(t.target)
-        if self._com_reference:
+        if self._simpler_metrics:
             src_ref, tgt_ref = self._com_pos_base(t.source), self._com_pos_base(t.target)
         else:
             src_ref, tgt_ref = src, tgt
@@ -469,7 +469,7 @@ class BridgeEnv(gym.Env):
         z_ok = 0 < dz and dz - track.target_half[2] - track.source_half[2] <= t.z_tolerance
         contact_ok = not t.exclusive_contact or touching <= {self._body[t.target], *self._robot_bodies}
         on_target = bool(xy_ok and z_ok and contact_ok)
-        if self._impulse_grasp:
+        if self._simpler_metrics:
             grasped = self.simpler_grasp(t.source)
         else:
             grasped = self._left_finger in touching and self._right_finger in touching  # fingers_touching 2
