@@ -521,4 +521,5 @@ class BridgeEnv(gym.Env):
             "config": asdict(self.config),
             "layout": self.layout.to_dict() if self.layout else None,
             "episode_seed": self.episode_seed,
+            C.SCENE_GEOMETRY_VERSION: C.BRIDGE_GEOMETRY_VERSION,
         }

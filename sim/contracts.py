@@ -135,6 +135,18 @@ PROTOCOL_RULES = {  # protocol -> its grasp test and reference point in words (t
     PROTOCOL_VLN_CE: "VLN-CE's success rule",
 }
 
+# --- Scene geometry versions ------------------------------------------------------------------------------
+# Every episode's scene description (the env's `layout_dict()`, a dataset's onevla/scene) records the version
+# of the geometry it was built with under SCENE_GEOMETRY_VERSION; a description without it is version 1.
+# A dataset of another version than the code's is refused by training and replay and flagged by `onevla
+# data check` (sim/suites.geometry_mismatch): its images and states show other objects than evaluation does.
+# Bump a version with any change of the objects' sizes or shapes (sim/objects.py) or of the houses.
+SCENE_GEOMETRY_VERSION = "geometry_version"
+# 1: this project's first objects (towel 14 cm, plate 16 cm, basket plane 14 x 12 cm, a flat spoon, ...);
+# 2: SimplerEnv's Bridge sizes (sim/objects.py, docs/protocols.md).
+BRIDGE_GEOMETRY_VERSION = 2
+NAV_GEOMETRY_VERSION = 1
+
 # Episode caps (docs/protocols.md): the OneVLA release's 120 steps for every manipulation task; SimplerEnv's
 # own cap of each task is `BridgeTask.simpler_max_steps` (60, or 120 for the eggplant).
 MANI_MAX_STEPS = 120

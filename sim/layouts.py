@@ -1,9 +1,10 @@
 """Episode layouts: where the objects stand and how the scene looks, drawn from a seed.
 
-Two splits (DESIGN.md 3.3):
+Two splits:
 - `benchmark`: SimplerEnv's protocol, 24 fixed configurations per task: the source and target on two
-  distinct corners of a square of +-`GRID_HALF` around the workspace centre (12 ordered pairs), times two
-  source yaws, with the nominal look (no distractors, nominal colours, lights and camera).
+  distinct corners of a square around the workspace centre (12 ordered pairs; half edge `GRID_HALF`, or
+  SimplerEnv's 5 and 10 cm for the stack, `BridgeTask.benchmark_grid_halves`), times the task's source
+  yaws, with the nominal look (no distractors, nominal colours, lights and camera).
 - `train`: the target drawn uniformly within +-`TARGET_HALF` of the centre, the source within +-`TRAIN_HALF`
   (which contains the benchmark grid) at a drawn angle from the target's direction (below), yaws drawn,
   and a randomisation level for everything else:
@@ -32,8 +33,8 @@ from onevla.sim.tasks.base import BridgeTask
 
 SPLITS = ("train", "benchmark")
 LEVELS = ("none", "low", "full")
-GRID_HALF = 0.075  # [m] SimplerEnv's half edge of the benchmark square
-TRAIN_HALF = 0.09  # [m] half edge of the square training source positions are drawn from
+GRID_HALF = 0.075  # [m] SimplerEnv's half edge of the benchmark square (spoon, carrot, eggplant)
+TRAIN_HALF = 0.10  # [m] half edge of the square training sources are drawn from (holds every benchmark grid)
 TARGET_HALF = 0.13  # [m] half edge of the square the training target's centre is drawn in
 N_BENCHMARK = 24
 _CORNERS = ((-1, -1), (-1, 1), (1, 1), (1, -1))
@@ -108,9 +109,12 @@ def benchmark_layout(task: BridgeTask, index: int) -> EpisodeLayout:
         raise ConfigError(f"benchmark config_index must be in [0, {N_BENCHMARK}); got {index}")
     from onevla.sim.tabletop import WORKSPACE_CENTER
 
-    (i, j), yaw = _BENCHMARK_PAIRS[index // 2], task.source_yaws[index % 2]
-    src_xy = WORKSPACE_CENTER + GRID_HALF * np.array(_CORNERS[i])
-    tgt_xy = WORKSPACE_CENTER + GRID_HALF * np.array(_CORNERS[j])
+    n_yaws = len(task.source_yaws)
+    grid, pair = divmod(index // n_yaws, len(_BENCHMARK_PAIRS))
+    (i, j), yaw = _BENCHMARK_PAIRS[pair], task.source_yaws[index % n_yaws]
+    half = task.benchmark_grid_halves[grid]
+    src_xy = WORKSPACE_CENTER + half * np.array(_CORNERS[i])
+    tgt_xy = WORKSPACE_CENTER + half * np.array(_CORNERS[j])
     return EpisodeLayout(
         split="benchmark",
         level="none",

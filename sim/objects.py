@@ -1,10 +1,18 @@
-"""Catalogue of the tabletop objects, with real-world sizes, built from primitives.
+"""Catalogue of the tabletop objects, built from primitives at the sizes of SimplerEnv's Bridge assets.
 
-Every object is a free body whose origin is its reference point for the success rule (DESIGN.md 3.3):
-the centre of its bounding box, except the basket, whose reference is a thin plane on its floor (as in
-SimplerEnv, whose eggplant target is a plane in the sink/basket). `half_extents` are the half sizes of that
-reference box in the object's own frame. Collision geometry is boxes and cylinders (stable when resting);
-where the real shape is round, a visual-only capsule or ellipsoid dresses it.
+Every object is a free body whose origin is its reference point for the success rule: the centre of its
+bounding box, except the basket, whose reference is a thin plane on its floor (as in SimplerEnv, whose
+eggplant target is a plane in the sink). `half_extents` are the half sizes of that reference box in the
+object's own frame. Collision geometry is boxes and cylinders (stable when resting); where the real shape
+is round, a visual-only capsule or ellipsoid dresses it.
+
+Sizes are the bounding boxes of the models SimplerEnv's Bridge tasks load (ManiSkill2_real2sim
+`data/custom/info_bridge_custom_v0.json`): spoon 14 x 3.46 x 2.6 cm (`bridge_spoon_generated_modified`),
+towel 10 x 10 x 1 cm (`table_cloth_generated_shorter`), carrot 11.5 x 3.2 x 3.8 cm
+(`bridge_carrot_generated_modified`), plate 11 x 11 x 0.6 cm (`bridge_plate_objaverse_larger`), cubes
+3 cm, eggplant 7.83 x 3.74 x 3.8 cm, and the basket's reference plane 13 x 8 cm (`dummy_sink_target_plane`).
+This is geometry version 2 (`contracts.BRIDGE_GEOMETRY_VERSION`): bump it with any change of a size or
+shape here. docs/protocols.md has the table and what still differs.
 """
 
 from dataclasses import dataclass
@@ -81,17 +89,54 @@ def _half_z(p: Part) -> float:
 
 @cache
 def _carrot_cone() -> trimesh.Trimesh:
-    """A tapered carrot, tip toward +x, centred on its length (0.1 m long, 2.9 cm across the top)."""
-    cone = trimesh.creation.cone(radius=0.0145, height=0.1, sections=24)
+    """A tapered carrot, tip toward +x: 10.5 cm long, 3.2 cm across the top, the top 4.75 cm behind the
+    centre (the leaves stand behind it) and 3 mm below it (the leaves reach higher than the root)."""
+    cone = trimesh.creation.cone(radius=0.016, height=0.105, sections=24)
     cone.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
-    cone.apply_translation([-0.05, 0, 0])
+    cone.apply_translation([-0.0475, 0, -0.003])
     return cone
+
+
+def _segment(p0, p1, axis: str) -> tuple[tuple[float, float, float], tuple[float, ...], float]:
+    """Centre, quaternion and half length of a geom whose own `axis` ("x" for a box, "z" for a capsule)
+    runs from p0 to p1, points (x, z)  [m] of the object's x-z plane."""
+    (x0, z0), (x1, z1) = p0, p1
+    # The rotation about y that takes the geom's axis along p1 - p0.
+    angle = np.arctan2(z0 - z1, x1 - x0) if axis == "x" else np.arctan2(x1 - x0, z1 - z0)
+    quat = (float(np.cos(angle / 2)), 0.0, float(np.sin(angle / 2)), 0.0)
+    return ((x0 + x1) / 2, 0.0, (z0 + z1) / 2), quat, float(np.hypot(x1 - x0, z1 - z0) / 2)
+
+
+def _bar(p0, p1, half_width: float, half_thickness: float) -> Part:
+    """A collision box from p0 to p1 (see `_segment`)."""
+    pos, quat, half_len = _segment(p0, p1, "x")
+    return Part(BOX, (half_len, half_width, half_thickness), pos, quat=quat)
+
+
+def _stick(p0, p1, radius: float, colour_key: str) -> Part:
+    """A visual capsule from p0 to p1 (see `_segment`)."""
+    pos, quat, half_len = _segment(p0, p1, "z")
+    return Part(CAPSULE, (radius, half_len, 0), pos, collide=False, colour_key=colour_key, quat=quat)
+
+
+def _spoon_parts() -> tuple[Part, ...]:
+    """A spoon as it lies on a table: the bowl flat on it, the handle arched over it from the bowl's neck
+    to its tip, which rests on the table too, so the spoon stands on two supports whatever its balance.
+    The arch peaks 2.6 cm above the table (SimplerEnv's spoon is 2.6 cm high); its peak is the grasp."""
+    bottom, top, t = -0.013, 0.013, 0.0025  # [m] the reference box's floor and top; bar half thickness
+    peak = (-0.012, top - t)
+    return (
+        Part(BOX, (0.022, 0.0165, 0.004), (0.048, 0, bottom + 0.004)),  # bowl (collision)
+        Part(ELLIPSOID, (0.022, 0.0173, 0.0045), (0.048, 0, bottom + 0.0045), collide=False),
+        _bar((0.028, bottom + 0.006), peak, 0.006, t),  # neck
+        _bar(peak, (-0.069, bottom + t), 0.007, t),  # handle, its tip on the table
+    )
 
 
 MESHES = {"carrot_cone": _carrot_cone}  # name -> builder of a watertight visual mesh  [m]
 
 _ORANGE = (0.93, 0.45, 0.1, 1.0)
-_BASKET_INNER = (0.07, 0.06)  # [m] inner half sizes of the basket floor
+_BASKET_INNER = (0.065, 0.04)  # [m] inner half sizes of the basket floor: SimplerEnv's 13 x 8 cm plane
 _BASKET_WALL = 0.05  # [m] wall height above the floor
 _BASKET_FOOT = 0.02  # [m] height of the floor plate's underside above the table
 _BASKET_FLOOR = 0.004  # [m] floor half thickness
@@ -118,22 +163,18 @@ OBJECTS: dict[str, ObjectType] = {
     for o in (
         ObjectType(
             "spoon",
-            parts=(
-                Part(BOX, (0.05, 0.007, 0.005), (-0.02, 0, 0)),  # handle
-                Part(BOX, (0.022, 0.016, 0.005), (0.048, 0, 0)),  # bowl (collision)
-                Part(ELLIPSOID, (0.025, 0.017, 0.0055), (0.048, 0, 0), collide=False),
-            ),
+            parts=_spoon_parts(),
             mass=0.03,
-            half_extents=(0.07, 0.017, 0.005),
+            half_extents=(0.07, 0.0173, 0.013),
             colours={"main": (0.75, 0.75, 0.78, 1.0)},
-            grasp_offset=(-0.01, 0.0),
-            grasp_height=0.017,
+            grasp_offset=(-0.012, 0.0),  # the arch's peak
+            grasp_height=0.021,
         ),
         ObjectType(
             "towel",
-            parts=(Part(BOX, (0.07, 0.07, 0.003)),),
+            parts=(Part(BOX, (0.05, 0.05, 0.005)),),
             mass=0.05,
-            half_extents=(0.07, 0.07, 0.003),
+            half_extents=(0.05, 0.05, 0.005),
             colours={"main": (0.2, 0.35, 0.75, 1.0)},
             friction=1.2,
             graspable=False,
@@ -141,27 +182,20 @@ OBJECTS: dict[str, ObjectType] = {
         ObjectType(
             "carrot",
             parts=(
-                Part(BOX, (0.045, 0.013, 0.013), visible=False),
+                Part(BOX, (0.05, 0.016, 0.016), (0.0025, 0, -0.003), visible=False),
                 Part(MESH, (0, 0, 0), collide=False, mesh="carrot_cone"),
-                Part(
-                    CAPSULE,
-                    (0.006, 0.008, 0),
-                    (-0.054, 0, 0),
-                    collide=False,
-                    colour_key="leaves",
-                    quat=(0.7071068, 0, 0.7071068, 0),
-                ),
+                _stick((-0.048, -0.001), (-0.0525, 0.0135), 0.0052, "leaves"),  # up to 3.8 cm above the table
             ),
             mass=0.04,
-            half_extents=(0.05, 0.014, 0.014),
+            half_extents=(0.0575, 0.016, 0.019),
             colours={"main": _ORANGE, "leaves": (0.2, 0.6, 0.2, 1)},
-            grasp_height=0.016,
+            grasp_height=0.019,
         ),
         ObjectType(
             "plate",
-            parts=(Part(CYL, (0.08, 0.006, 0)),),
+            parts=(Part(CYL, (0.055, 0.003, 0)),),
             mass=0.25,
-            half_extents=(0.08, 0.08, 0.006),
+            half_extents=(0.055, 0.055, 0.003),
             colours={"main": (0.95, 0.95, 0.92, 1.0)},
             graspable=False,
         ),
@@ -184,19 +218,19 @@ OBJECTS: dict[str, ObjectType] = {
         ObjectType(
             "eggplant",
             parts=(
-                Part(BOX, (0.04, 0.017, 0.017), visible=False),
-                Part(ELLIPSOID, (0.045, 0.019, 0.018), collide=False),
+                Part(BOX, (0.03, 0.016, 0.019), visible=False),
+                Part(ELLIPSOID, (0.0375, 0.0187, 0.019), collide=False),
                 Part(
                     CYL,
-                    (0.006, 0.008, 0),
-                    (-0.048, 0, 0.002),
+                    (0.006, 0.0025, 0),
+                    (-0.0365, 0, 0.002),
                     collide=False,
                     colour_key="stem",
                     quat=(0.7071068, 0, 0.7071068, 0),
                 ),
             ),
             mass=0.05,
-            half_extents=(0.045, 0.019, 0.018),
+            half_extents=(0.039, 0.0187, 0.019),
             colours={"main": (0.35, 0.1, 0.4, 1.0), "stem": (0.25, 0.45, 0.15, 1.0)},
             grasp_height=0.02,
         ),

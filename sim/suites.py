@@ -41,6 +41,7 @@ class Suite:
     result_flags: tuple[str, ...] = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER,
                                      C.INFO_MOVED_CORRECT, C.INFO_MOVED_WRONG)  # fmt: skip
     result_values: tuple[str, ...] = (C.INFO_CLOSEST_APPROACH,)
+    geometry_version: int = C.BRIDGE_GEOMETRY_VERSION  # its envs record it (contracts.SCENE_GEOMETRY_VERSION)
 
     def env_kwargs(self, config) -> dict:
         """The env keyword arguments of an eval or generate `config` (its fields named in env_fields),
@@ -123,6 +124,7 @@ def _nav_suite(name: str) -> Suite:
         eval_split="val_unseen",
         max_steps=C.NAV_MAX_STEPS,
         protocols=(C.PROTOCOL_VLN_CE,),
+        geometry_version=C.NAV_GEOMETRY_VERSION,
         result_flags=(C.INFO_SUCCESS, C.INFO_ORACLE_SUCCESS),
         result_values=(
             C.INFO_DISTANCE_TO_GOAL,

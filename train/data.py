@@ -36,7 +36,7 @@ from onevla.model.normalizer import Normalizer
 from onevla.model.processor import Sample, history_indices
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
-from onevla.sim.data.reader import DatasetReader, decode_image, read_parquet
+from onevla.sim.data.reader import DatasetReader, decode_image, geometry_mismatch, read_parquet
 
 # What one training sample is: a manipulation frame, a navigation frame, a VQA row.
 # Data files kept in memory per dataset: shuffled items jump between episodes, and re-reading an episode's
@@ -102,6 +102,9 @@ class TrainData:
             reader = DatasetReader(root, cache_bytes=READER_CACHE_BYTES)
             if reader.num_episodes == 0:
                 raise DataError(f"data root {root}: the dataset has no episodes")
+            mismatch = geometry_mismatch(reader.episodes)
+            if mismatch:
+                raise DataError(f"data root {root}: {mismatch}")
             self._check_features(reader)
             task_type = _task_type(reader)
             n = reader.num_episodes

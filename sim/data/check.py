@@ -21,6 +21,7 @@ from onevla.sim.data.reader import (
     DatasetReader,
     arrow_type,
     column_values,
+    geometry_mismatch,
     read_info,
     read_parquet,
     stats_columns,
@@ -187,6 +188,9 @@ def _check_episode_rows(root, features, n_episodes, n_frames, problems) -> list[
         problems.append(
             f"meta/episodes: lengths sum to {expected_from} frames, info.json counts total_frames {n_frames}"
         )
+    mismatch = geometry_mismatch(rows)
+    if mismatch:
+        problems.append(f"meta/episodes: {mismatch}")
     return rows
 
 

@@ -187,6 +187,7 @@ def generate(config: GenerateConfig) -> dict:
 
 
 def _generate(config: GenerateConfig) -> dict:
+    from onevla.sim.data.reader import geometry_mismatch
     from onevla.sim.data.writer import DatasetWriter
 
     spec = dataset_spec(config)
@@ -196,7 +197,11 @@ def _generate(config: GenerateConfig) -> dict:
     previous = json.loads(sidecar.read_text()) if sidecar.exists() else {}
     _check_same_recording(previous.get("config"), config, sidecar)
     failed: dict[str, str] = previous.get("failed", {})  # "env_id|seed" -> reason
-    committed = {(ep[S.EP_ENV_ID], int(ep[S.EP_SEED])) for ep in writer.episodes_meta()}
+    episodes = writer.episodes_meta()
+    mismatch = geometry_mismatch(episodes)
+    if mismatch:  # a resumed recording would mix two geometries in one dataset
+        raise ConfigError(f"{root}: {mismatch}")
+    committed = {(ep[S.EP_ENV_ID], int(ep[S.EP_SEED])) for ep in episodes}
     todo = [it for it in config.items() if it not in committed and f"{it[0]}|{it[1]}" not in failed]
 
     def save_sidecar() -> None:

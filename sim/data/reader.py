@@ -444,6 +444,38 @@ class DatasetReader:
         return rows
 
 
+def geometry_mismatch(episodes: list[dict]) -> str | None:
+    """What is wrong with a dataset recorded with another scene geometry than this code builds, in one
+    sentence; None when every episode matches (contracts.SCENE_GEOMETRY_VERSION). `episodes`: episode
+    rows, decoded (`DatasetReader.episodes`, `DatasetWriter.episodes_meta()`) or as stored. A scene
+    description without the version field is version 1; an episode of an unknown suite is left to the
+    format checks."""
+    from onevla.sim.suites import SUITES
+
+    old: dict[tuple[str, int], list[int]] = {}  # (suite, recorded version) -> episode indices
+    for index, ep in enumerate(episodes):
+        suite, scene = SUITES.get(ep.get(S.EP_SUITE)), ep.get(S.EP_SCENE)
+        if isinstance(scene, str):  # a raw meta/episodes row
+            try:
+                scene = json.loads(scene)
+            except json.JSONDecodeError:
+                continue  # the format checks report it
+        recorded = scene.get(C.SCENE_GEOMETRY_VERSION, 1) if isinstance(scene, dict) else 1
+        if suite is not None and recorded != suite.geometry_version:
+            old.setdefault((suite.name, recorded), []).append(ep.get(S.EPISODES_EPISODE_INDEX, index))
+    if not old:
+        return None
+    found = "; ".join(
+        f"{len(idx)} of {len(episodes)} episodes (the first: episode {idx[0]}) were recorded with {name} "
+        f"geometry version {version}, and this code builds version {SUITES[name].geometry_version}"
+        for (name, version), idx in sorted(old.items())
+    )
+    return (
+        f"{found}: their images and states show other objects than the envs now build (docs/protocols.md, "
+        "object sizes); record the dataset again with `onevla generate --out NEW_DIR`"
+    )
+
+
 def terminal_action(task_type: str, last_action: np.ndarray, where: str = "") -> np.ndarray:
     """The action that pads a chunk past an episode's end (DESIGN.md 3.5).  (A,) float32 in the unified
     layout: the STOP one-hot for navigation, zero deltas and the last gripper command for manipulation."""

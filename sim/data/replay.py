@@ -13,7 +13,7 @@ import numpy as np
 
 from onevla.errors import DataError
 from onevla.sim.data import schema as S
-from onevla.sim.data.reader import DatasetReader
+from onevla.sim.data.reader import DatasetReader, geometry_mismatch
 
 
 def episode_env(
@@ -39,6 +39,9 @@ def episode_env(
         raise DataError(
             f"episode {episode_index}: {S.EP_SCENE} holds no env config and episode seed; cannot replay"
         )
+    mismatch = geometry_mismatch([ep])
+    if mismatch:
+        raise DataError(f"{reader.root}: episode {episode_index}: cannot replay: {mismatch}")
     config = dict(scene["config"])
     config["cameras"] = tuple(cameras if cameras is not None else config["cameras"])
     if image_size is not None:

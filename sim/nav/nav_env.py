@@ -400,4 +400,5 @@ class NavEnv(gym.Env):
             "episode": self.layout.episode.to_dict() if self.layout else None,
             "instruction": self.layout.instruction if self.layout else "",
             "mentions": self.layout.language.mentions() if self.layout else [],
+            C.SCENE_GEOMETRY_VERSION: C.NAV_GEOMETRY_VERSION,
         }

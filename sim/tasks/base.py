@@ -19,7 +19,12 @@ class BridgeTask:
     simpler_max_steps: int
     z_tolerance: float = 0.02  # [m] SimplerEnv's bound on the vertical gap (0.06 for the basket)
     exclusive_contact: bool = False  # the source may touch only the target and the robot to succeed
-    source_yaws: tuple[float, float] = (0.0, 1.5707963)  # [rad] the two benchmark yaws of the source
+    # The benchmark's 24 configurations, as SimplerEnv's `xy_configs` x `quat_configs`: every ordered pair of
+    # distinct corners of a square of half edge h around the workspace centre, for each h in
+    # `benchmark_grid_halves`  [m], times each of `source_yaws`  [rad] (the target's yaw is 0), so
+    # len(benchmark_grid_halves) * 12 * len(source_yaws) == 24.
+    benchmark_grid_halves: tuple[float, ...] = (0.075,)
+    source_yaws: tuple[float, ...] = (0.0, 1.5707963)
     place_clearance: float = 0.02  # [m] the expert releases this far above the target's top
 
     def max_steps(self, protocol: str) -> int:

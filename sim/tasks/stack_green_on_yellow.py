@@ -15,6 +15,7 @@ TASK = BridgeTask(
     ),
     simpler_max_steps=60,  # SimplerEnv's StackGreenCubeOnYellowCubeInScene-v0
     exclusive_contact=True,
-    source_yaws=(0.0, 0.7853982),  # a cube is symmetric under a quarter turn: the second yaw is 45 degrees
+    benchmark_grid_halves=(0.05, 0.1),  # SimplerEnv's two squares for this task, one yaw
+    source_yaws=(0.0,),
     place_clearance=0.012,
 )

@@ -6,7 +6,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from tiny_dataset import LENGTHS, write_tiny_dataset
+from tiny_dataset import LENGTHS, strip_geometry_version, write_tiny_dataset
 
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
@@ -120,6 +120,11 @@ def _episode_stats_null(root):
         (_total_not_an_integer, "meta/info.json: total_frames is '16', expected a non-negative integer"),
         (_data_path_not_a_template, "meta/info.json: data_path 'data/{chunk}.parquet' is not a template"),
         (_episode_stats_null, "meta/episodes: episode 1: no per-episode stats in ['stats/action/count']"),
+        (
+            strip_geometry_version,
+            "meta/episodes: 3 of 3 episodes (the first: episode 0) were recorded with bridge geometry "
+            "version 1, and this code builds version 2",
+        ),
     ],
 )
 def test_planted_problem_is_found_and_located(tmp_path, plant, expected):

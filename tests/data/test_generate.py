@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from tiny_dataset import strip_geometry_version
 
 from onevla import outdir
 from onevla.errors import ConfigError
@@ -124,3 +125,14 @@ def test_a_copied_dataset_is_the_same_recording_under_its_new_out(one_worker, tm
     root, _ = one_worker
     shutil.copytree(root, tmp_path / "copy")
     assert generate(_config(tmp_path / "copy"))["attempted"] == 0
+
+
+def test_completing_a_dataset_of_other_object_geometry_is_refused_and_writes_nothing(one_worker, tmp_path):
+    """A dataset recorded before the objects changed cannot be topped up with episodes of the new ones."""
+    root, _ = one_worker
+    shutil.copytree(root, tmp_path / "old")
+    strip_geometry_version(tmp_path / "old")
+    before = _content(tmp_path / "old")
+    with pytest.raises(ConfigError, match=r"recorded with bridge geometry version 1, and this code builds"):
+        generate(_config(tmp_path / "old", episodes=3))
+    assert _content(tmp_path / "old") == before

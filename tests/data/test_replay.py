@@ -1,16 +1,20 @@
 """A real recorded expert episode replays from its stored simulator states to the stored images."""
 
+import shutil
+
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from tiny_dataset import strip_geometry_version
 
+from onevla.errors import DataError
 from onevla.sim import contracts as C
 from onevla.sim.bridge_expert import BridgeExpert
 from onevla.sim.data import schema as S
 from onevla.sim.data.check import check_dataset
 from onevla.sim.data.reader import DatasetReader
-from onevla.sim.data.replay import replay_episode
+from onevla.sim.data.replay import episode_env, replay_episode
 from onevla.sim.data.writer import DatasetWriter, encode_episode
 
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
@@ -72,3 +76,14 @@ def test_replay_renders_at_another_resolution(recorded):
     replayed = replay_episode(DatasetReader(root), 0, image_size=112, cameras=(C.CAM_WRIST,))
     assert list(replayed) == [C.CAM_WRIST]
     assert replayed[C.CAM_WRIST].shape == (STEPS, 112, 112, 3) and replayed[C.CAM_WRIST].dtype == np.uint8
+
+
+def test_an_episode_recorded_with_other_object_geometry_is_not_replayed(recorded, tmp_path):
+    """Its stored states belong to other objects; the refusal names the versions and what to do."""
+    root, _ = recorded
+    assert DatasetReader(root).episodes[0][S.EP_SCENE][C.SCENE_GEOMETRY_VERSION] == C.BRIDGE_GEOMETRY_VERSION
+    shutil.copytree(root, tmp_path / "old")
+    strip_geometry_version(tmp_path / "old")
+    with pytest.raises(DataError, match=r"episode 0: cannot replay: .* geometry version 1, and this code "
+                       r"builds version 2.*onevla generate"):  # fmt: skip
+        episode_env(DatasetReader(tmp_path / "old"), 0)

@@ -8,6 +8,7 @@ import numpy as np
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.writer import DatasetWriter, encode_episode
+from onevla.sim.suites import SUITES
 
 TINY_SPEC = S.DatasetSpec(
     suite="bridge",
@@ -60,7 +61,12 @@ def episode_meta(seed: int, suite: str = "bridge") -> dict:
         S.EP_SUITE: suite,
         S.EP_ENV_ID: "OneVLA/WidowX-PutCarrotOnPlate-v0" if seed % 2 else "OneVLA/WidowX-PutSpoonOnTowel-v0",
         S.EP_SPLIT: "train",
-        S.EP_SCENE: {"config": {"image_size": 28}, "layout": None, "episode_seed": seed},
+        S.EP_SCENE: {
+            "config": {"image_size": 28},
+            "layout": None,
+            "episode_seed": seed,
+            C.SCENE_GEOMETRY_VERSION: SUITES[suite].geometry_version,
+        },
         S.EP_METRICS: {"success": True, "elapsed_steps": np.int64(seed)},
     }
 
@@ -89,3 +95,21 @@ def write_tiny_dataset(root, lengths=LENGTHS, task_types=None) -> list[list[dict
         writer.write_episode(encode_episode(TINY_SPEC, frames), episode_meta(i), vqa_rows(length))
         written.append(frames)
     return written
+
+
+def strip_geometry_version(root) -> None:
+    """Rewrite meta/episodes as a dataset recorded before geometry versions: scenes without the field
+    (which reads as version 1)."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    for path in S.episodes_files(root):
+        table = pq.read_table(path)
+        i = table.schema.get_field_index(S.EP_SCENE)
+        scenes = [json.loads(v) for v in table.column(S.EP_SCENE).to_pylist()]
+        for scene in scenes:
+            scene.pop(C.SCENE_GEOMETRY_VERSION, None)
+        column = pa.array([json.dumps(v) for v in scenes], table.schema.field(i).type)
+        pq.write_table(table.set_column(i, table.schema.field(i), column), path)

@@ -35,7 +35,10 @@ def test_source_and_target_keypoints_fall_on_their_objects(shared_env, task):
             xy = keypoints.reshape(-1, 2)
             for name, (x, y) in ((u.task.source, xy[0]), (u.task.target, xy[1])):
                 seen = _body_at(u, segmentation, x, y)
-                assert seen == name or seen in robot  # the arm may stand in front of an object
+                # The arm may stand in front of an object, and the basket's 5 cm walls in front of the
+                # eggplant beside it.
+                hidden_by_target = name == u.task.source and seen == u.task.target == "basket"
+                assert seen == name or seen in robot or hidden_by_target, (seed, name, seen)
                 hits += seen == name
     finally:
         renderer.close()

@@ -51,26 +51,33 @@ def test_benchmark_has_24_configurations_identical_across_constructions(shared_e
 
 
 @pytest.mark.parametrize("task_name", TASK_NAMES)
-def test_benchmark_configurations_are_corner_pairs_of_the_simplerenv_square(shared_env, task_name):
-    """Every ordered pair of distinct corners of the +-7.5 cm square, with each of the two source yaws, once:
-    plain arithmetic, so the same on every machine."""
+def test_benchmark_configurations_are_corner_pairs_of_the_simplerenv_squares(shared_env, task_name):
+    """Every ordered pair of distinct corners of each of the task's squares (+-7.5 cm; +-5 and +-10 cm for
+    the stack, as SimplerEnv's), with each of its source yaws, once: plain arithmetic, the same on every
+    machine."""
     task = TASKS[task_name]
     env = shared_env(_env_id(task_name), split="benchmark")
-    corners = [
-        tuple(np.round(WORKSPACE_CENTER + GRID_HALF * np.array(c), 9))
-        for c in itertools.product((-1, 1), repeat=2)
-    ]
+    expected = set()
+    for half in task.benchmark_grid_halves:
+        corners = [tuple(np.round(WORKSPACE_CENTER + half * np.array(c), 9))
+                   for c in itertools.product((-1, 1), repeat=2)]  # fmt: skip
+        expected |= {(s, t, yaw) for s in corners for t in corners if s != t for yaw in task.source_yaws}
+    assert len(expected) == N_BENCHMARK
     seen = []
     for seed in range(N_BENCHMARK):
         env.reset(seed=seed)
         lo = env.unwrapped.layout
-        src = tuple(np.round((lo.source.x, lo.source.y), 9))
-        tgt = tuple(np.round((lo.target.x, lo.target.y), 9))
-        assert src in corners and tgt in corners and src != tgt
-        assert lo.source.yaw in task.source_yaws and lo.target.yaw == 0.0
-        seen.append((src, tgt, lo.source.yaw))
-    expected = {(s, t, yaw) for s in corners for t in corners if s != t for yaw in task.source_yaws}
+        assert lo.target.yaw == 0.0
+        seen.append((tuple(np.round((lo.source.x, lo.source.y), 9)),
+                     tuple(np.round((lo.target.x, lo.target.y), 9)), lo.source.yaw))  # fmt: skip
     assert sorted(seen) == sorted(expected)
+
+
+def test_stack_benchmark_is_simplerenvs_two_squares_and_the_others_its_one():
+    assert TASKS["StackGreenOnYellow"].benchmark_grid_halves == (0.05, 0.1)
+    assert TASKS["StackGreenOnYellow"].source_yaws == (0.0,)
+    for name in ("PutSpoonOnTowel", "PutCarrotOnPlate", "PutEggplantInBasket"):
+        assert TASKS[name].benchmark_grid_halves == (GRID_HALF,) and len(TASKS[name].source_yaws) == 2
 
 
 @pytest.mark.parametrize("task_name", TASK_NAMES)

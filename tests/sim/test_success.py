@@ -1,4 +1,4 @@
-"""SimplerEnv's put-on success rule (DESIGN.md 3.3), judged on hand-placed poses."""
+"""SimplerEnv's put-on success rule, judged on hand-placed poses."""
 
 import mujoco
 import numpy as np
@@ -88,7 +88,7 @@ def _beside_within_xy_rule(task, target: Pose2D) -> Pose2D | None:
     for yaw in (0.0, np.pi / 2):
         for d in np.arange(0.0, _xy_bound(task) - 0.002, 0.002):
             pose = Pose2D(target.x, target.y - np.sign(target.y) * d, yaw)
-            if not footprints_overlap(task.source, pose, task.target, target, margin=0.008):
+            if not footprints_overlap(task.source, pose, task.target, target, margin=0.004):
                 return pose
     return None
 
@@ -186,6 +186,10 @@ def test_eggplant_on_the_table_beside_the_basket_is_not_in_it(env):
     u = env.unwrapped
     basket, _ = u.object_pose("basket")
     rest = OBJECTS["eggplant"].rest_height
-    u.set_object_pose("eggplant", np.array([basket[0], basket[1] + 0.09, rest + 0.001]), 0.0)
+    beside = OBJECTS["basket"].footprint_half[1] + OBJECTS["eggplant"].half_extents[1] + 0.003  # [m]
+    assert beside < _xy_bound(u.task)
+    u.set_object_pose("eggplant", np.array([basket[0], basket[1] + beside, rest + 0.001]), 0.0)
     _settle(u)
+    src, _ = u.object_pose("eggplant")
+    assert np.linalg.norm(src[:2] - basket[:2]) < _xy_bound(u.task)  # still within the xy radius
     assert not u.evaluate()["src_on_target"]

@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
+from tiny_dataset import strip_geometry_version
 from train_helpers import CAMERAS, tiny_config, write_dataset
 
 from onevla.errors import ConfigError, DataError
@@ -102,6 +103,14 @@ def test_a_one_episode_dataset_has_no_val_episode_and_a_task_absent_has_no_items
     described = json.loads(json.dumps(data.describe()))
     assert described["datasets"][0]["episodes"] == {"train": 1, "val": 0}
     assert described["items"]["train"]["mani"] == 4
+
+
+def test_a_dataset_recorded_with_other_object_geometry_is_refused_naming_it(tmp_path, config):
+    write_dataset(tmp_path, (4, 5), C.TASK_MANI)
+    strip_geometry_version(tmp_path)
+    expected = r"2 of 2 episodes \(the first: episode 0\) were recorded with bridge geometry version 1, and "
+    with pytest.raises(DataError, match=rf"data root {tmp_path}: {expected}this code builds version 2"):
+        TrainData([tmp_path], config)
 
 
 # --- samples ------------------------------------------------------------------------------------------------
