@@ -4,7 +4,9 @@
 2. train the tiny OneVLA on them through the manipulation stages (`--tasks mani`: stage 1 manipulation +
    VQA, stage 2 the same mix, stage 3 adds chain-of-thought) into `OUT/train`;
 3. evaluate the trained checkpoint closed loop on the benchmark split (24 configurations per task), beside
-   the blind policy (the same checkpoint, images blanked), the expert and random actions, into `OUT/eval`;
+   the blind policy (the same checkpoint, images blanked), the expert and random actions, under SimplerEnv's
+   protocol (`--protocol simpler`: its caps 60/60/60/120 and grasp test; docs/protocols.md) into
+   `OUT/eval` (`OUT/eval-onevla` under `--protocol onevla`, the OneVLA release's 120 steps for every task);
 and print the table. Each phase is resumable: rerunning the command skips what is done (a recorded
 dataset, a finished training run, finished episodes). Phase wall times go to `OUT/demo.json`.
 
@@ -32,7 +34,8 @@ class DemoConfig:
     state_dropout: float = 0.0  # training: per-sample probability the state token is blanked
     execute: int = 2  # actions executed from each predicted chunk of 5
     denoise_steps: int = 5  # evaluation: Euler steps of the flow-matching head per chunk (the model's: 10)
-    max_steps: int = 120  # evaluation episode cap (the OneVLA release's 120; fewer only for a quick look)
+    protocol: str = "simpler"  # evaluation protocol: simpler (comparable with SimplerEnv's numbers) | onevla
+    max_steps: int | None = None  # evaluation episode cap; None: each task's under the protocol
     workers: int = 2  # processes for recording and for evaluation
     seed: int = 0  # recording seeds start here; the training seed
 
@@ -44,11 +47,16 @@ class DemoConfig:
             "baseline_episodes",
             "execute",
             "denoise_steps",
-            "max_steps",
             "workers",
         ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive; got {getattr(self, name)}")
+        if self.max_steps is not None and self.max_steps <= 0:
+            raise ConfigError(f"max_steps must be positive, or unset (the protocol's); got {self.max_steps}")
+        from onevla.sim.contracts import MANI_PROTOCOLS
+
+        if self.protocol not in MANI_PROTOCOLS:  # checked before the 12 minutes of recording and training
+            raise ConfigError(f"protocol must be one of {', '.join(MANI_PROTOCOLS)}; got {self.protocol!r}")
         if self.baseline_episodes > self.eval_episodes:
             raise ConfigError("baseline_episodes must not exceed eval_episodes")
 
@@ -82,18 +90,18 @@ def demo(config: DemoConfig) -> dict:
     times["train_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    evaluated = out / ("eval" if config.protocol == "simpler" else f"eval-{config.protocol}")
     policies = (f"checkpoint:{run}", f"blind:{run}", "expert", "random")
     acting = PolicyConfig(execute=config.execute, num_steps=config.denoise_steps)
     summary = evaluate(EvalConfig(policy=policies, suite="bridge", split="benchmark",
                                   episodes=config.eval_episodes, baseline_episodes=config.baseline_episodes,
-                                  workers=config.workers, checkpoint=acting,
-                                  max_steps=config.max_steps,
-                                  out=str(out / "eval")))  # fmt: skip
+                                  workers=config.workers, checkpoint=acting, protocol=config.protocol,
+                                  max_steps=config.max_steps, out=str(evaluated)))  # fmt: skip
     times["eval_s"] = time.perf_counter() - t0
     record = {"config": dataclasses.asdict(config), **{k: round(v, 1) for k, v in times.items()}}
     (out / "demo.json").write_text(json.dumps(record, indent=1) + "\n")
     print(f"\ndemo phases: record {times['generate_s'] / 60:.1f} min, train {times['train_s'] / 60:.1f} min, "
-          f"evaluate {times['eval_s'] / 60:.1f} min; table in {out / 'eval' / 'table.md'}")  # fmt: skip
+          f"evaluate {times['eval_s'] / 60:.1f} min; table in {evaluated / 'table.md'}")  # fmt: skip
     return summary
 
 

@@ -17,14 +17,17 @@ def test_reduced_demo_records_trains_evaluates_and_resumes(tmp_path, capsys):
     assert all(t["episodes"] == 1 for p in summary["policies"].values() for t in p["tasks"].values())
     record = json.loads((tmp_path / "demo" / "demo.json").read_text())
     assert {"generate_s", "train_s", "eval_s"} <= set(record)
-    assert "checkpoint:" in (tmp_path / "demo" / "eval" / "table.md").read_text()
+    table = (tmp_path / "demo" / "eval" / "table.md").read_text()
+    assert "checkpoint:" in table and "protocol simpler" in table  # the demo's default protocol
     capsys.readouterr()
     demo(config)  # everything is done: nothing is recorded, trained or rolled out again
     out = capsys.readouterr().out
     assert "[1/" not in out  # no episode ran
 
 
-def test_demo_config_refuses_counts_that_are_not_positive():
-    for name in ("steps", "denoise_steps", "execute", "workers"):
+def test_demo_config_refuses_counts_that_are_not_positive_and_unknown_protocols():
+    for name in ("steps", "denoise_steps", "execute", "workers", "max_steps"):
         with pytest.raises(ConfigError, match=f"{name} must be positive"):
             DemoConfig(**{name: 0})
+    with pytest.raises(ConfigError, match="protocol must be one of onevla, simpler; got 'simplerenv'"):
+        DemoConfig(protocol="simplerenv")
