@@ -21,7 +21,7 @@ from pathlib import Path
 
 from onevla import outdir
 from onevla.errors import ConfigError
-from onevla.train.data import Mix
+from onevla.train.data import FRAME_CACHE_MB, Mix
 
 PRESETS = ("tiny", "small", "paper")
 TASK_CHOICES = ("both", "navi", "mani")
@@ -58,6 +58,10 @@ class TrainConfig:
     cot_prob: float = 0.5  # stage 3: probability an embodied sample carries its chain of thought
     stage_fractions: tuple[float, float, float] = (0.4, 0.3, 0.3)  # share of steps of stages 1, 2, 3
     augment_px: int = 4  # +-px random shift of every training image (DESIGN.md 3.6a); 0: off
+    frame_cache_mb: int = FRAME_CACHE_MB  # [MiB] decoded images held per process (fits the demo); 0: off
+    # Batches through the processor's fast path (cached prompts, batched pixels); False: the per-sample Qwen
+    # processor, the reference it equals bit for bit (model/processor.py), for comparison.
+    fast_processor: bool = True
     val_episodes: float = 0.05  # held-out share of each dataset's episodes (at least one each)
     val_every: int | None = None  # validate every K steps (and at the end); 0: only at the end
     val_batches: int = 2  # validation batches of batch_size samples per kind
@@ -105,6 +109,11 @@ class TrainConfig:
             raise ConfigError(f"stage_fractions must be 3 non-negative shares; got {self.stage_fractions}")
         if self.grad_clip < 0 or self.weight_decay < 0 or self.augment_px < 0 or self.threads < 0:
             raise ConfigError("grad_clip, weight_decay, augment_px and threads must be >= 0")
+        if self.frame_cache_mb < 0:
+            raise ConfigError(
+                f"frame_cache_mb is the decoded-frame cache's size in MiB, >= 0 ({FRAME_CACHE_MB} "
+                f"holds the demo's dataset; 0: decode every image on every draw); got {self.frame_cache_mb}"
+            )
         if not 0 < self.val_episodes < 1:
             raise ConfigError(f"val_episodes must be a share in (0, 1); got {self.val_episodes}")
         seen: dict[Path, str] = {}  # resolved root -> as given: `runs/d`, `./runs/d/` and a link are one

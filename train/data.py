@@ -25,6 +25,7 @@ make the update alternate between tasks, which the per-module learning rates and
 chase), and keep the batch size per task free of the world size.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -42,6 +43,12 @@ from onevla.sim.data.reader import DatasetReader, decode_image, geometry_mismatc
 # Data files kept in memory per dataset: shuffled items jump between episodes, and re-reading an episode's
 # file per frame cost about 85 % of a sample's time. The demo's datasets (~17 MB per 1000 frames) fit whole.
 READER_CACHE_BYTES = 2 << 30  # [bytes]
+# Decoded images kept in memory per process (`FrameCache`; TrainConfig.frame_cache_mb sets it for a run):
+# a decoded camera frame is H * W * 3 bytes (37,632 at 112 px), so the demo's bridge dataset (two 112 px
+# cameras, 13,106 frames of 398 episodes: 986 MB = 940 MiB) fits whole. A larger dataset trains the same,
+# only decoding more often.
+FRAME_CACHE_MB = 1024  # [MiB]
+FRAME_CACHE_BYTES = FRAME_CACHE_MB << 20  # [bytes]
 KINDS = ("mani", "navi", "vqa")
 SPLITS = ("train", "val")
 # Fixed small ints that stand for names in seeds (SeedSequence takes tuples of non-negative ints).
@@ -61,13 +68,78 @@ def _check_choice(name: str, value: str, valid: tuple[str, ...]) -> None:
         raise ConfigError(f"{name} must be one of {', '.join(valid)}; got {value!r}")
 
 
+# --- decoded frames -----------------------------------------------------------------------------------------
+FrameKey = tuple[int, int, str]  # (dataset index in TrainData.roots, global frame index, camera)
+
+
+class FrameCache:
+    """Decoded camera images kept in memory up to a byte budget: without it training decodes every PNG
+    again each epoch, and a navigation sample decodes up to 1 + max_history_frames (9) of them.
+
+    Images are stored as they are first decoded until the budget is full, and kept: items come in a new
+    random order each epoch, so an image is next needed about an epoch later, and evicting (least recently
+    used, say) would only swap the images held at a cost; holding a share of the data, fill-and-keep hits on
+    about that share of lookups. A dataset larger than the budget trains exactly as without the cache (the
+    budget decides how often an image is decoded, never what a sample holds). Values are read-only
+    (`flags.writeable` False), so a consumer that wrote into a cached image would fail loudly: the
+    augmentation's `random_shift` returns new arrays and the processor's resize copies. One process draws its
+    samples on one thread, so there is no locking; each DDP rank has its own cache, the budget is per process.
+
+    Measured on a busy 2-core machine (indicative): drawing a demo-data manipulation sample (two 112 px
+    cameras) 2.4 ms decoding against 1.2 ms cached; a 28 px navigation sample with 8 history frames 6.4 ms
+    against 1.9 ms. Batches are still prepared before each step rather than beside it: with the cache a batch
+    of 32 costs about 40 ms of a step of seconds, and a thread preparing the next batch earlier saved nothing
+    with torch keeping both cores busy.
+    """
+
+    def __init__(self, budget_bytes: int):
+        if budget_bytes < 0:
+            raise ConfigError(
+                f"frame_cache_bytes is the decoded-frame cache's budget in bytes, >= 0 (0: no cache); "
+                f"got {budget_bytes}"
+            )
+        self.budget_bytes = int(budget_bytes)
+        self.nbytes = 0  # [bytes] of the images held
+        self.hits = self.misses = 0
+        self._images: dict[FrameKey, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self._images)
+
+    def __contains__(self, key: FrameKey) -> bool:
+        return key in self._images
+
+    def get(self, key: FrameKey, decode: Callable[[], np.ndarray]) -> np.ndarray:
+        """The image of `key`: the cached one, or `decode()`'s, made read-only and stored if it fits."""
+        image = self._images.get(key)
+        if image is not None:
+            self.hits += 1
+            return image
+        self.misses += 1
+        image = decode()
+        image.flags.writeable = False
+        if self.nbytes + image.nbytes <= self.budget_bytes:
+            self._images[key] = image
+            self.nbytes += image.nbytes
+        return image
+
+    def stats(self) -> dict[str, int | float]:
+        """hits, misses (images decoded) since construction; entries and bytes held, budget_bytes, and
+        hit_rate = hits / (hits + misses) (0.0 before any lookup)."""
+        lookups = self.hits + self.misses
+        rate = self.hits / lookups if lookups else 0.0
+        return {"hits": self.hits, "misses": self.misses, "entries": len(self._images), "bytes": self.nbytes,
+                "budget_bytes": self.budget_bytes, "hit_rate": rate}  # fmt: skip
+
+
 # --- datasets -> samples ------------------------------------------------------------------------------------
 class TrainData:
     """The training and validation items of several datasets, and the `Sample` of each item.
 
     Items per split and kind are int64 arrays (N, 2): (root index, global frame index) for "mani"/"navi",
-    (root index, VQA row number in that dataset) for "vqa". Images are decoded from PNG per sample; only the
-    VQA rows (short strings) and the item tables are held in memory.
+    (root index, VQA row number in that dataset) for "vqa". Images are decoded from PNG when first drawn and
+    kept, decoded, in a `FrameCache` of `frame_cache_bytes` [bytes] (0: decoded on every draw); besides them
+    only the VQA rows (short strings), the item tables and the readers' data-file caches are in memory.
     """
 
     def __init__(
@@ -77,6 +149,7 @@ class TrainData:
         val_episodes: float = 0.05,
         seed: int = 0,
         min_val_episodes: int = 1,
+        frame_cache_bytes: int = FRAME_CACHE_BYTES,
     ):
         if not roots:
             raise ConfigError("TrainData needs at least one dataset root (a directory with meta/info.json)")
@@ -86,6 +159,7 @@ class TrainData:
             )
         if min_val_episodes < 0:
             raise ConfigError(f"min_val_episodes must be >= 0; got {min_val_episodes}")
+        self.frames = FrameCache(frame_cache_bytes)  # decoded images of every split and kind
         self.roots = [Path(r) for r in roots]
         self.config = model_config
         self.seed = seed
@@ -163,7 +237,23 @@ class TrainData:
         """Items per kind of a split (what `OrderState` takes)."""
         return {kind: self.size(split, kind) for kind in KINDS}
 
+    def frame_cache_stats(self) -> dict[str, int | float]:
+        """The decoded-frame cache's counters (`FrameCache.stats`): hits, misses, evictions, entries, bytes,
+        budget_bytes, hit_rate."""
+        return self.frames.stats()
+
     # --- samples --------------------------------------------------------------------------------------------
+    def _image(self, r: int, index: int, camera: str, frame: dict | None = None) -> np.ndarray:
+        """Camera `camera`'s decoded image of global frame `index` of dataset `r`, read-only, through the
+        frame cache; `frame`: that frame undecoded when the caller has it (else read only on a miss)."""
+
+        def decode() -> np.ndarray:
+            reader = self.readers[r]
+            undecoded = frame if frame is not None else reader.frame(index, decode_images=False)
+            return _decode(reader, undecoded, camera)
+
+        return self.frames.get((r, index, camera), decode)
+
     def sample(
         self,
         split: str,
@@ -178,7 +268,8 @@ class TrainData:
         with_text: carry the frame's chain of thought (None when the frame has none; ignored for VQA).
         augment_px: shift every image (history frames too) by its own random integer offset (dy, dx) in
         [-augment_px, augment_px] [px] drawn from `rng`, padding by edge replication and cropping back to
-        the stored size (DESIGN.md 3.6a's +-4 px random shift); 0 draws nothing and returns stored pixels.
+        the stored size (DESIGN.md 3.6a's +-4 px random shift); 0 draws nothing and returns stored pixels
+        (the frame cache's read-only arrays themselves: copy before writing into them).
         Embodied samples of datasets with image keypoints carry them (when their camera is the model's first),
         moved with their image's shift."""
         n = self.size(split, kind)
@@ -191,7 +282,7 @@ class TrainData:
         row = self._vqa[r][index] if kind == "vqa" else None
         frame_index = row[S.INDEX] if row is not None else index  # global frame index in the dataset
         frame = reader.frame(frame_index, decode_images=False)
-        images = {cam: _decode(reader, frame, cam) for cam in self.config.cameras}
+        images = {cam: self._image(r, frame_index, cam, frame) for cam in self.config.cameras}
         sample = Sample(
             images=images,
             instruction=frame[S.INSTRUCTION],
@@ -205,7 +296,7 @@ class TrainData:
                 t = int(frame[S.FRAME_INDEX])
                 first = self.config.cameras[0]
                 sample.history = [  # earlier frames of this episode: global index = index - t + h
-                    _decode(reader, reader.frame(index - t + h, decode_images=False), first)
+                    self._image(r, index - t + h, first)
                     for h in history_indices(t, self.config.max_history_frames)
                 ]
             chunk, mask = reader.action_chunk(index, self.config.head.horizon)  # (T, A), (T,) bool
@@ -311,7 +402,7 @@ def random_shift(
     """(H, W, 3) -> ((H, W, 3), (dy, dx)): the image moved by a random integer offset (dy, dx) in
     [-pad_px, pad_px] [px] (out[y, x] = image[y - dy, x - dx], edge pixels replicated where that falls
     outside), and that offset: DrQ's random shift (Kostrikov et al. 2020), as DESIGN.md 3.6a's prototype
-    used it."""
+    used it. The result is always a new, writeable array: `image` (a cached, read-only one) is only read."""
     dy, dx = (int(v) for v in rng.integers(-pad_px, pad_px + 1, size=2))
     h, w = image.shape[:2]
     padded = np.pad(image, ((pad_px, pad_px), (pad_px, pad_px), (0, 0)), mode="edge")

@@ -44,8 +44,11 @@ DATA_FILE = "data.json"
 TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/keypoints", "loss/action/mani",
          "loss/action/navi")  # fmt: skip
 # Fields a resume may change; any other difference from the saved config is refused. `out`: a run may be
-# moved, it is wherever its checkpoints are. `data` and `backbone_path` are compared as data, not strings.
-RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device", "out"}
+# moved, it is wherever its checkpoints are. `frame_cache_mb` and `fast_processor` decide how a batch is
+# made, never what it holds (and runs saved before they existed lack them). `data` and `backbone_path` are
+# compared as data, not strings.
+RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device", "out", "frame_cache_mb",
+                     "fast_processor"}  # fmt: skip
 PATH_FIELDS = {"data", "backbone_path"}
 
 
@@ -180,7 +183,8 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
 
     # --- data, model, optimiser ---------------------------------------------------------------------
     mconfig = model_config(config)
-    data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed)
+    data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed,
+                     frame_cache_bytes=config.frame_cache_mb << 20)  # fmt: skip
     plan = stages(config)
     available = {k: data.size("train", k) for k in ("mani", "navi", "vqa")}
     for stage in plan:  # a stage that asks for a kind the data lacks fails now, not hours in
@@ -195,9 +199,11 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
         state, trainer_state = ckpt.load_train_state(last)
         _check_resume(run, config, state, dist.world, fingerprints)
         model = OneVLA.from_pretrained(last, device=device)
+        model.processor.fast = config.fast_processor
     else:
         torch.manual_seed(config.seed)
-        model = OneVLA(mconfig, OneVLAProcessor(mconfig, data.normalizer())).to(device)
+        processor = OneVLAProcessor(mconfig, data.normalizer(), fast=config.fast_processor)
+        model = OneVLA(mconfig, processor).to(device)
         state, trainer_state = None, None
     model.train()
     rates = {g: getattr(config, f"lr_{g}") for g in GROUPS}

@@ -49,6 +49,16 @@ def test_killed_and_resumed_run_equals_a_straight_run(datasets, tmp_path):
     _assert_same_params(ema_a, ema_b)
 
 
+def test_fast_and_reference_processor_paths_train_the_same_run(datasets, tmp_path):
+    """The default fast path (cached prompts, batched pixels) and the per-sample Qwen processor give the
+    same loss at every step and the same weights: the batches are the same, bit for bit."""
+    train(train_config(datasets, tmp_path / "fast"))
+    train(train_config(datasets, tmp_path / "reference", fast_processor=False))
+    fast, reference = _train_rows(tmp_path / "fast"), _train_rows(tmp_path / "reference")
+    assert [r["loss"] for r in fast] == [r["loss"] for r in reference] and len(fast) == 4
+    _assert_same_params(_params(tmp_path / "fast", 4), _params(tmp_path / "reference", 4))
+
+
 def test_crash_during_save_leaves_the_previous_checkpoint_usable(datasets, tmp_path, monkeypatch):
     config = train_config(datasets, tmp_path / "run")
     real_save = torch.save
