@@ -20,6 +20,20 @@ ratio above its goal on any machine.
 
 Blocks interleave the env and the bare pieces step by step so machine noise hits both; each block gives a
 ratio and the metric is the median over blocks.
+
+The model and the trainer (one torch thread, random weights; see each module's docstring for what is timed):
+- `chunk_vs_backbone` and `cached_speedup` per `model_presets` (`tools/bench_model.py`): an action chunk over
+  one backbone forward, and a chunk with the backbone rerun at every denoising step over the chunk with its
+  hidden states computed once (goal >= 6 on `small`; the two chunks are checked equal);
+- `train_gflop_<kind>_<preset>` and `tokens_<kind>_<preset>` per `flops_presets`: FLOPs (forward and
+  backward of the training loss) and tokens of one manipulation, navigation (full history) and VQA sample,
+  a record without a goal;
+- `train_samples_per_s`, `ddp_scaling_2p` (`train_steps`), `train_mfu` (`mfu_blocks`: a tiny training
+  step's FLOP/s over bare matrix products of its own shapes, goal >= 0.6) and `train_speedup_mani` /
+  `train_speedup_mixed` (`speedup_steps`: the default training step, fast processor and frame cache, over
+  the reference one, goal >= 1.5) in `tools/bench_train.py`, on data recorded for the run.
+At their defaults these add about 1.5-2 minutes to a run on 2 cores (the speedup pairs about 45 s, the MFU
+blocks 15 s, `cached_speedup` on `small` 20 s); 0 (or an empty tuple) skips a part.
 """
 
 import importlib.metadata
@@ -59,9 +73,13 @@ class BenchConfig:
     blocks: int = 5  # interleaved repetitions; each metric is the median over blocks
     json: str | None = None  # path for the results as JSON (parent folders are created); None: print only
     datagen_episodes: int = 4  # episodes per task recorded with 1 and then 2 workers (0: skip datagen)
-    model_presets: tuple[str, ...] = ("small", "tiny")  # chunk_vs_backbone per preset (empty: skip)
-    model_reps: int = 10  # timed backbone / chunk pairs per preset
-    train_steps: int = 15  # steps of the 1- and 2-process tiny training runs (0: skip training metrics)
+    # chunk_vs_backbone and cached_speedup per preset (empty: skip)
+    model_presets: tuple[str, ...] = ("small", "tiny")
+    model_reps: int = 10  # timed pairs per preset of each (backbone / chunk, recomputed / cached chunk)
+    flops_presets: tuple[str, ...] = ("tiny", "small")  # FLOPs and tokens per training sample (empty: skip)
+    train_steps: int = 15  # steps of the 1- and 2-process tiny training runs (0: skip those two metrics)
+    mfu_blocks: int = 3  # train_mfu: timed training-step / bare-matmul blocks, batch 32 (0: skip)
+    speedup_steps: int = 3  # train_speedup_*: timed reference / fast step pairs per batch kind (0: skip)
     eval_episodes: int = 3  # checkpoint-policy episodes per eval measurement (0: skip eval metrics)
     # Navigation env steps per measured block, driven by its expert (0: skip navigation): about 7 episodes, so
     # a block's median moves by about 0.005 from run to run on idle cores (at 60 steps: by 0.01).
@@ -81,13 +99,15 @@ class BenchConfig:
         from onevla.model.config import PRESETS
 
         scratch = [p for p in PRESETS if p != "paper"]  # the paper preset needs its weights on disk
-        for preset in self.model_presets:
-            if preset not in scratch:
-                raise ConfigError(f"BenchConfig.model_presets: {preset!r} is not one of {', '.join(scratch)}")
+        for field in ("model_presets", "flops_presets"):
+            for preset in getattr(self, field):
+                if preset not in scratch:
+                    raise ConfigError(f"BenchConfig.{field}: {preset!r} is not one of {', '.join(scratch)}")
         if self.train_steps < 0 or 0 < self.train_steps <= 3:
             raise ConfigError(f"BenchConfig.train_steps must be 0 (skip) or above 3; got {self.train_steps}")
-        if self.eval_episodes < 0:
-            raise ConfigError(f"BenchConfig.eval_episodes must be >= 0; got {self.eval_episodes}")
+        for name in ("eval_episodes", "mfu_blocks", "speedup_steps"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"BenchConfig.{name} must be >= 0; got {getattr(self, name)}")
         if self.model_reps < 1:
             raise ConfigError(f"BenchConfig.model_reps must be at least 1; got {self.model_reps}")
         if self.json is not None and not self.json.strip():
@@ -306,6 +326,11 @@ def run_bench(config: BenchConfig) -> dict:
 
         model_part, model = model_metrics(config.model_presets, config.model_reps)
         metrics.update(model_part)
+    if config.flops_presets:
+        from onevla.tools.bench_model import flops_metrics
+
+        flops_part, model["flops_per_sample"] = flops_metrics(config.flops_presets)
+        metrics.update(flops_part)
     evaluation = {}
     if config.eval_episodes:
         from onevla.tools.bench_eval import eval_metrics
@@ -313,10 +338,10 @@ def run_bench(config: BenchConfig) -> dict:
         eval_part, evaluation = eval_metrics(config.eval_episodes)
         metrics.update(eval_part)
     training = {}
-    if config.train_steps:
+    if config.train_steps or config.mfu_blocks or config.speedup_steps:
         from onevla.tools.bench_train import train_metrics
 
-        train_part, training = train_metrics(config.train_steps)
+        train_part, training = train_metrics(config.train_steps, config.mfu_blocks, config.speedup_steps)
         metrics.update(train_part)
     counts = {
         "steps_per_block": config.steps,
@@ -442,7 +467,8 @@ def format_table(result: dict) -> str:
     for name, m in result["metrics"].items():
         unit = "" if m["unit"] == "ratio" else f" {m['unit']}"
         goal = "-" if m["goal"] is None else f"{m.get('direction', '<=')} {m['goal']:g}{unit}"
-        rows.append((name, f"{m['value']:.3f}{unit}", goal, "yes" if m["ok"] else "NO"))
+        value = f"{m['value']}" if isinstance(m["value"], int) else f"{m['value']:.3f}"  # counts as they are
+        rows.append((name, value + unit, goal, "yes" if m["ok"] else "NO"))
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
     lines = [" | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "-+-".join("-" * w for w in widths))
