@@ -69,20 +69,26 @@ def untrained_model(config):
     return OneVLA(config, OneVLAProcessor(config, normalizer)).eval()
 
 
+def _preset_model(preset: str):
+    """(config, untrained model, the batch of one two-camera observation) of `preset`."""
+    from onevla.model.config import make_config
+
+    config = make_config(preset, cameras=("third_person", "wrist"))
+    model = untrained_model(config)
+    return config, model, model.processor([_observation(config.vision.image_size, config.cameras)])
+
+
 def chunk_vs_backbone(preset: str, reps: int) -> tuple[dict, dict]:
     """(metric, raw timings) of one preset."""
     import torch
 
     from onevla.model import batch as B
-    from onevla.model.config import make_config
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        config = make_config(preset, cameras=("third_person", "wrist"))
+        config, model, batch = _preset_model(preset)
         head = config.head
-        model = untrained_model(config)
-        batch = model.processor([_observation(config.vision.image_size, config.cameras)])
         mask = batch[B.ATTENTION_MASK].bool()
 
         def backbone() -> float:
@@ -157,15 +163,12 @@ def recomputed_chunk(model, batch: dict, noise):
 def cached_speedup(preset: str, reps: int) -> tuple[dict, dict]:
     """(metric, raw timings) of one preset: recomputed-backbone chunk time / cached chunk time."""
     from onevla.model import batch as B
-    from onevla.model.config import make_config
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        config = make_config(preset, cameras=("third_person", "wrist"))
+        config, model, batch = _preset_model(preset)
         head = config.head
-        model = untrained_model(config)
-        batch = model.processor([_observation(config.vision.image_size, config.cameras)])
         shape = (batch[B.INPUT_IDS].shape[0], head.horizon, head.action_dim)
 
         def noise():

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 from tiny_dataset import strip_geometry_version
-from train_helpers import CAMERAS, tiny_config, write_dataset
+from train_helpers import CAMERAS, assert_same_samples, tiny_config, write_dataset
 
 from onevla.errors import ConfigError, DataError
 from onevla.model import batch as B
@@ -45,25 +45,6 @@ def _episode_of(reader: DatasetReader, kind: str, index: int) -> int:
     if kind == "vqa":
         return reader.vqa()[index][S.EPISODE_INDEX]
     return int(np.searchsorted([ep[S.EPISODES_TO] for ep in reader.episodes], index, side="right"))
-
-
-def _assert_same_samples(a, b):
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        assert (x.task, x.instruction, x.text, x.question, x.answer) == (y.task, y.instruction, y.text,
-                                                                         y.question, y.answer)  # fmt: skip
-        assert x.images.keys() == y.images.keys()
-        for cam in x.images:
-            np.testing.assert_array_equal(x.images[cam], y.images[cam])
-        assert len(x.history) == len(y.history)
-        for hx, hy in zip(x.history, y.history, strict=True):
-            np.testing.assert_array_equal(hx, hy)
-        np.testing.assert_array_equal(x.state, y.state)
-        for field in ("actions", "chunk_mask"):
-            if getattr(x, field) is None:
-                assert getattr(y, field) is None
-            else:
-                np.testing.assert_array_equal(getattr(x, field), getattr(y, field))
 
 
 # --- splits -------------------------------------------------------------------------------------------------
@@ -266,7 +247,7 @@ def test_global_batch_is_a_pure_function_of_seed_step_and_order(data):
     one, two = OrderState(7, sizes), OrderState(7, sizes)
     a, b = _batches(data, one, range(3)), _batches(data, two, range(3))
     for x, y in zip(a, b, strict=True):
-        _assert_same_samples(x, y)
+        assert_same_samples(x, y)
     assert one.state_dict() == two.state_dict()
     assert sum(one.state_dict()["taken"].values()) == 3 * 8
     # Resuming from a saved order state gives the batches of the straight run.
@@ -275,7 +256,7 @@ def test_global_batch_is_a_pure_function_of_seed_step_and_order(data):
     saved = resumed.state_dict()
     fresh = OrderState(7, sizes)
     fresh.load_state_dict(saved)
-    _assert_same_samples(_batches(data, fresh, [2])[0], a[2])
+    assert_same_samples(_batches(data, fresh, [2])[0], a[2])
     assert {s.task for s in a[0] + a[1] + a[2]} == {"mani", "navi"}
     assert any(s.text is not None for b in a for s in b) and any(s.text is None for b in a for s in b)
 
@@ -285,7 +266,7 @@ def test_two_ranks_shards_concatenate_to_the_one_process_batch(data):
     (full,) = _batches(data, OrderState(7, sizes), [4])
     ranks = [shard(_batches(data, OrderState(7, sizes), [4])[0], rank, 2) for rank in range(2)]
     assert [len(r) for r in ranks] == [4, 4]
-    _assert_same_samples(ranks[0] + ranks[1], full)
+    assert_same_samples(ranks[0] + ranks[1], full)
     assert shard(full, 0, 1) == full
     with pytest.raises(ConfigError, match="divisible"):
         shard(full, 0, 3)

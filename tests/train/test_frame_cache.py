@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 import tyro
-from train_helpers import tiny_config, write_dataset
+from train_helpers import assert_same_samples, tiny_config, write_dataset
 
 from onevla.errors import ConfigError
 from onevla.model.processor import _resize
@@ -56,26 +56,6 @@ def _draw_all(data: TrainData, augment_px: int, passes: int = 2) -> list:
     return samples
 
 
-def _assert_same_samples(a: list, b: list) -> None:
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        assert (x.task, x.instruction, x.text, x.question, x.answer) == (y.task, y.instruction, y.text,
-                                                                         y.question, y.answer)  # fmt: skip
-        assert x.images.keys() == y.images.keys()
-        for cam in x.images:
-            assert x.images[cam].dtype == y.images[cam].dtype == np.uint8
-            np.testing.assert_array_equal(x.images[cam], y.images[cam])
-        assert len(x.history) == len(y.history)
-        for hx, hy in zip(x.history, y.history, strict=True):
-            np.testing.assert_array_equal(hx, hy)
-        np.testing.assert_array_equal(x.state, y.state)
-        for name in ("actions", "chunk_mask", "keypoints"):
-            if getattr(x, name) is None:
-                assert getattr(y, name) is None, name
-            else:
-                np.testing.assert_array_equal(getattr(x, name), getattr(y, name))
-
-
 def _lookups(samples: list) -> int:
     """Images a list of samples looked up in the cache: each camera's image and each history frame."""
     return sum(len(s.images) + len(s.history) for s in samples)
@@ -89,8 +69,8 @@ def test_cached_samples_equal_uncached_over_two_passes(roots, config, augment_px
     after_first = cached.frame_cache_stats()
     again = _draw_all(cached, augment_px, passes=2)  # pass 0 again, then pass 1: all from the cache
     reference = _draw_all(uncached, augment_px, passes=2)
-    _assert_same_samples(first, reference[: len(first)])
-    _assert_same_samples(again, reference)
+    assert_same_samples(first, reference[: len(first)])
+    assert_same_samples(again, reference)
     kinds = {s.task for s in first} | {"vqa" for s in first if s.question is not None}
     assert kinds == {"mani", "navi", "vqa"}
     assert any(len(s.history) == config.max_history_frames for s in first)
@@ -134,7 +114,7 @@ def test_a_budget_below_the_data_keeps_the_first_images_that_fit_and_the_samples
                     )
                     stats = cached.frame_cache_stats()
                     assert stats["bytes"] == stats["entries"] * IMAGE_BYTES <= budget
-    _assert_same_samples(samples, _draw_all(_data(roots, config, 0), augment_px))
+    assert_same_samples(samples, _draw_all(_data(roots, config, 0), augment_px))
     first = list(dict.fromkeys(keys))[:capacity]  # the first distinct images asked for
     assert set(cached.frames._images) == set(first) and len(set(keys)) > 2 * capacity
     stats = cached.frame_cache_stats()

@@ -60,3 +60,24 @@ def train_config(datasets, out, **overrides):
         warmup_steps=1, progress=False, tensorboard=False, threads=1,
     )  # fmt: skip
     return TrainConfig(**{**base, **overrides})
+
+
+def assert_same_samples(a: list, b: list) -> None:
+    """Two lists of `Sample`s hold the same texts, uint8 images, history, state, actions, masks, keypoints."""
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert (x.task, x.instruction, x.text, x.question, x.answer) == (y.task, y.instruction, y.text,
+                                                                         y.question, y.answer)  # fmt: skip
+        assert x.images.keys() == y.images.keys()
+        for cam in x.images:
+            assert x.images[cam].dtype == y.images[cam].dtype == np.uint8
+            np.testing.assert_array_equal(x.images[cam], y.images[cam])
+        assert len(x.history) == len(y.history)
+        for hx, hy in zip(x.history, y.history, strict=True):
+            np.testing.assert_array_equal(hx, hy)
+        np.testing.assert_array_equal(x.state, y.state)
+        for name in ("actions", "chunk_mask", "keypoints"):
+            if getattr(x, name) is None:
+                assert getattr(y, name) is None, name
+            else:
+                np.testing.assert_array_equal(getattr(x, name), getattr(y, name))
