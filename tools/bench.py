@@ -65,7 +65,7 @@ IK_PASSES = 3  # back-to-back solves of each block's recorded IK problems, for i
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """Side-by-side timing ratios of the simulator's hot paths; the defaults take well under a minute."""
+    """Side-by-side timing ratios of the hot paths; the defaults take about 4 minutes on 2 cores."""
 
     task: str = "PutCarrotOnPlate"  # a name in onevla.sim.tasks.TASKS
     image_size: int = 112  # [px] square observation images; a multiple of 28, as for the env
