@@ -1,7 +1,7 @@
 """The checkpoint policy: a trained OneVLA behind the eval `Policy` protocol (`reset(env, seed)`, `act(obs)`).
 
-The model has two verbs and knows nothing of episodes (STYLE.md 6); this wrapper owns what lies between an
-env observation and the simulator (issue 6, DESIGN.md 3.1 and 3.6), so eval and a policy server share it:
+The model has two verbs (`compute_loss`, `sample_actions`) and knows nothing of episodes; this wrapper owns
+what lies between an env observation and the simulator, so eval and a policy server share it:
 - observation -> `Sample` (the model's cameras, instruction, state, task; for navigation the frame history
   chosen by the model's one rule, `onevla.model.processor.history_indices`); the model's own processor and
   normaliser do the rest, exactly as in training;
@@ -11,7 +11,7 @@ env observation and the simulator (issue 6, DESIGN.md 3.1 and 3.6), so eval and 
   one-hot by argmax or the STOP threshold, the other task's dims zeroed. A non-finite model output is passed
   through unclipped, so `rollout.run_episode` ends the episode as `nan_action` without stepping the sim;
 - flow noise seeded per (episode seed, step of the model call): results never depend on the worker count
-  or on what ran before (DESIGN.md 3.6).
+  or on what ran before.
 """
 
 import dataclasses

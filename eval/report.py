@@ -1,4 +1,4 @@
-"""The evaluation report: per-episode JSON lines, a summary JSON and Markdown tables (DESIGN.md 3.8).
+"""The evaluation report: per-episode JSON lines, a summary JSON and Markdown tables.
 
 Layout of an eval directory:
 - `episodes.jsonl`: one line per episode, appended and flushed as it finishes, keyed by (policy, env_id,

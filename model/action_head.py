@@ -1,10 +1,10 @@
-"""The unified flow-matching DiT action head (DESIGN 3.1, 3.6), after GR00T N1's action head.
+"""The unified flow-matching DiT action head, after GR00T N1's action head.
 
 One head predicts 11-dim unified action chunks (B, T, 11) for navigation and manipulation alike: a small
 diffusion transformer (DiT) over T noisy action tokens (plus an optional state token), conditioned on the flow
 time t through AdaLN and on the backbone's last hidden states through cross-attention.
 
-Flow matching as DESIGN 3.6 (and GR00T N1, Bjorck et al. 2025, sec. 2.2):
+Flow matching as in GR00T N1 (Bjorck et al. 2025, sec. 2.2):
     x_t = (1 - t) eps + t a,   target velocity v = a - eps,   t = (0.999 - s) / 0.999,  s ~ Beta(1.5, 1),
 so t = 0 is pure noise and the sampler weights the noisy end. Inference integrates with Euler from t = 0 to 1
 in N steps, x += v(x, i / N) / N.
@@ -45,7 +45,7 @@ from torch import nn
 
 from onevla.errors import ConfigError
 
-MAX_HORIZON = 16  # DESIGN 3.1: chunks of horizon 1-16
+MAX_HORIZON = 16  # chunks of horizon 1-16
 NOISE_S = 0.999  # GR00T N1's noise_s: t = (NOISE_S - s) / NOISE_S, s ~ Beta
 _MIN_BETA_SAMPLE = 1e-6  # keeps t = (NOISE_S - s) / NOISE_S strictly below 1 in float32
 _MIN_WEIGHT_SUM = 1e-8  # denominator floor of the weighted MSE: all-zero weights give a loss of 0, not NaN
@@ -61,7 +61,7 @@ class ActionHeadConfig:
     """Shape of the unified action head. The defaults give 7.25M parameters with cond_dim 256 (2.5M of them in
     the AdaLN-zero modulation), about 3.3 ms per velocity call at B = 1 on one CPU thread."""
 
-    action_dim: int = 11  # A, the unified action (DESIGN 3.1)
+    action_dim: int = 11  # A, the unified action
     horizon: int = 5  # T, chunk length, 1..16
     state_dim: int = 14  # S, length of the proprioceptive state vector fed to the state token
     hidden_size: int = 256  # H, DiT width; even (sinusoidal codes) and a multiple of num_heads
@@ -379,7 +379,7 @@ class FlowMatchingActionHead(nn.Module):
             actions.shape[0], self.config.beta_alpha, self.config.beta_beta, generator, actions.device
         )
         t_ = t[:, None, None]
-        noisy = (1 - t_) * noise + t_ * actions  # x_t, DESIGN 3.6
+        noisy = (1 - t_) * noise + t_ * actions  # x_t = (1 - t) eps + t a
         target = actions - noise
         sq_err = (self.velocity(noisy, t, ctx, state).float() - target).square()
         w = weights.float()

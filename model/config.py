@@ -1,17 +1,18 @@
 """OneVLA's configuration and its named presets, in one place.
 
 A config is frozen dataclasses all the way down, saved as `config.json` in every checkpoint and rebuilt from
-it (`config_from_dict`). The action layout is known to the model only through this config (DESIGN.md 2):
-its defaults are the unified 11-dim layout of DESIGN.md 3.1, and `tests/model` checks them against
-`onevla.sim.contracts`.
+it (`config_from_dict`). The action layout is known to the model only through this config (`model/` never
+imports `sim/`): its defaults are the unified 11-dim layout of `onevla.sim.contracts`, and `tests/model`
+checks them against it.
 
 Presets (`PRESETS`, `make_config`):
 - `tiny`: random init, about 4M backbone parameters, a forward in about 10 ms on a CPU; tests and the demo.
 - `small`: random init, tens of millions of parameters.
 - `paper`: Qwen2.5-VL-3B-Instruct from a local directory (`--backbone.path`), its pretrained ViT, a DiT-B
   head, 224 px images.
-The presets trained from scratch use a small CNN vision tower (DESIGN.md 3.6a); the tower is a field on
-every preset, so the ViT comparison can be rerun with `vision.tower=qwen_vit`.
+The presets trained from scratch use a small CNN vision tower (a ViT trained from random init on a few
+hundred demonstrations did not localise objects); the tower is a field on every preset, so the ViT
+comparison can be rerun with `vision.tower=qwen_vit`.
 """
 
 import dataclasses
@@ -28,7 +29,7 @@ from onevla.model.tokenizer import BUILTIN
 TOWERS = ("cnn", "qwen_vit")
 CNN_POSITIONS = ("fourier", "none")  # how CNN tokens carry where in the image they are
 SOURCES = ("scratch", "pretrained")
-TASKS = ("navi", "mani")  # the task-type strings of observations (DESIGN.md 3.2)
+TASKS = ("navi", "mani")  # the task-type strings of observations (the env's `task` key)
 
 
 @dataclass(frozen=True)
@@ -121,14 +122,14 @@ class VisionConfig:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """L = lambda_action L_action + lambda_text L_text + lambda_vlm L_vlm (DESIGN.md 3.6)."""
+    """L = lambda_action L_action + lambda_text L_text + lambda_vlm L_vlm."""
 
     lambda_action: float = 1.0  # flow-matching loss on the unified action
     lambda_text: float = 0.1  # next-token cross-entropy over the <text>...</text> span of embodied samples
     lambda_vlm: float = 0.1  # cross-entropy over the answers of VQA samples
     stop_weight: float = 5.0  # weight of the STOP dim in navigation samples (STOP is ~1 label in 50)
     other_dims_weight: float = 0.01  # weight of the other task's (padding) dims: near zero, keeps them ~0
-    supervise_padded_chunk: bool = True  # supervise chunk steps padded past an episode's end (DESIGN 3.5)
+    supervise_padded_chunk: bool = True  # supervise chunk steps padded past an episode's end
     noise_draws: int = 1  # flow-noise draws per sample per step (the backbone runs once for all of them)
     # Auxiliary keypoint maps: where the sample's objects and the tool centre are in its first camera's
     # image (OneVLAConfig.keypoint_dim numbers), supervised on the language model's states at that image's
@@ -150,7 +151,7 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class ActionLayout:
-    """The unified action as the model knows it (DESIGN.md 3.1): which dims are whose."""
+    """The unified action as the model knows it (11 dims): which dims are whose."""
 
     nav_dims: tuple[int, ...] = (0, 1, 2, 3)  # p_forward, p_turn_left, p_turn_right, p_stop: one-hot
     mani_dims: tuple[int, ...] = (4, 5, 6, 7, 8, 9, 10)  # dx dy dz droll dpitch dyaw gripper
@@ -206,7 +207,8 @@ def _positive(name: str, value) -> None:
 
 
 PRESETS: dict[str, dict] = {
-    # A few million parameters: trains on a laptop CPU in minutes (DESIGN.md 3.6a's prototype sizes).
+    # A few million parameters: trains on a laptop CPU in minutes (sizes close to those of a from-scratch
+    # prototype that learned carrot-on-plate on a CPU).
     "tiny": {"head": {"hidden_size": 192, "num_layers": 3, "num_heads": 4}},
     # Tens of millions of parameters, still from scratch.
     "small": {

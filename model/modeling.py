@@ -1,7 +1,7 @@
 """OneVLA: a Qwen2.5-VL backbone and a unified flow-matching DiT action head, with two verbs.
 
 - `compute_loss(batch) -> (loss, metrics)`: L = lambda_action L_action + lambda_text L_text + lambda_vlm
-  L_vlm (DESIGN.md 3.6) + lambda_keypoints L_keypoints. L_action is the head's flow-matching loss,
+  L_vlm + lambda_keypoints L_keypoints. L_action is the head's flow-matching loss,
   weighted per dim by the sample's task (its own dims 1, STOP `stop_weight`, the other task's padding dims
   `other_dims_weight`) and by the chunk mask; L_text the next-token cross-entropy over the
   `<text>...</text>` span of embodied samples; L_vlm over the answers of VQA samples, which carry no action

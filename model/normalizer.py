@@ -1,6 +1,6 @@
 """The action (and state) normaliser, built from datasets' `meta/stats.json` and saved with the model.
 
-Actions (DESIGN.md 3.6): the manipulation deltas are mapped affinely from [q01, q99] to [-1, 1] *without
+Actions: the manipulation deltas are mapped affinely from [q01, q99] to [-1, 1] *without
 clipping*, so normalise then unnormalise is the identity on every value; the policy clips unnormalised
 actions to the action bounds. The navigation one-hot and the gripper command are left as they are (they are
 already in [0, 1] and [-1, 1]). A dimension whose q01 and q99 coincide (no spread in the data) gets a half

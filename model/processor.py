@@ -63,8 +63,8 @@ PROMPT_CACHE_SIZE = 4096
 class Sample:
     """One observation as the model sees it, with the training targets when there are any.
 
-    The field names match the env's observation keys (DESIGN.md 3.2); `history` holds earlier frames of the
-    first camera (navigation), oldest first, already chosen by `history_indices`.
+    The field names match the env's observation keys (`onevla.sim.contracts`); `history` holds earlier
+    frames of the first camera (navigation), oldest first, already chosen by `history_indices`.
     """
 
     images: dict[str, np.ndarray]  # camera -> uint8 (H, W, 3)
@@ -90,8 +90,8 @@ class Sample:
 
 
 def history_indices(t: int, k: int) -> list[int]:
-    """The one rule for navigation history (DESIGN.md 3.6): at step t, up to k earlier frames at indices
-    round(linspace(0, t - 1, k)), oldest first; min(k, t) distinct frames, none at t = 0."""
+    """The one rule for navigation history, shared by training and eval: at step t, up to k earlier frames
+    at indices round(linspace(0, t - 1, k)), oldest first; min(k, t) distinct frames, none at t = 0."""
     if t <= 0 or k <= 0:
         return []
     k = min(k, t)

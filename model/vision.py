@@ -4,7 +4,7 @@ Both towers take the real `Qwen2_5_VLProcessor` output (`pixel_values` in Qwen's
 `image_grid_thw`) and return one feature per merged 2x2 patch cell, in Qwen's token order (row-major over
 the merged grid), so the language model's M-RoPE positions from `image_grid_thw` are right for either.
 
-- `CNNTower` (presets trained from scratch, DESIGN.md 3.6a): the processor runs with 8 px patches, so one
+- `CNNTower` (presets trained from scratch): the processor runs with 8 px patches, so one
   merged cell is 16 px; the tower rebuilds each image from its patches and runs four stride-2 conv stages
   (16 px per output cell), so its grid is exactly the processor's merged grid. A ViT trained from random
   init on a few hundred demonstrations did not localise objects; this tower did.

@@ -1,4 +1,4 @@
-"""The manipulation environment: one Bridge task, the WidowX arm, the unified action (DESIGN.md 3.2, 3.3).
+"""The manipulation environment: one Bridge task, the WidowX arm, the unified action.
 
 Control at 5 Hz: each `step` accumulates the action's end-effector deltas onto the target pose, solves
 mink IK once per step (see controller.py) and runs 100 physics substeps at 500 Hz toward the joint targets.
@@ -363,7 +363,7 @@ class BridgeEnv(gym.Env):
         return out
 
     def state(self) -> np.ndarray:
-        """The state vector of DESIGN.md 3.2 (float32, base frame)."""
+        """The state vector laid out in `contracts` (float32, base frame)."""
         s = np.zeros(C.STATE_DIM, dtype=np.float32)
         s[C.STATE_EE_TARGET_POS] = self.controller.pos_target
         s[C.STATE_EE_TARGET_ROT6D] = C.rot6d_from_matrix(self.controller.R_target)

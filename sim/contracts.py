@@ -1,6 +1,6 @@
 """The contracts every part of the project imports: the unified action, observation keys, state layout.
 
-One definition of each (DESIGN.md sections 3.1 and 3.2). `model/` does not import this module (it learns
+One definition of each, imported, never copied. `model/` does not import this module (it learns
 the layout from its config); everything else does.
 """
 
@@ -56,7 +56,7 @@ CAM_EGO = "ego"  # navigation: the base's egocentric camera, about 1.25 m high, 
 
 # --- State layout (float32, one length for all envs, zeros where a task has none) ----------------------
 # Manipulation, all in the robot base frame. The target pose is in the state because actions accumulate
-# onto it (DESIGN.md 3.2).
+# onto it.
 STATE_EE_TARGET_POS = slice(0, 3)  # [m]
 STATE_EE_TARGET_ROT6D = slice(3, 9)  # first two columns of R_base_target, column-major
 STATE_GRIPPER_CMD = slice(9, 10)  # [-1, 1]
@@ -150,7 +150,7 @@ NAV_GEOMETRY_VERSION = 1
 # Episode caps (docs/protocols.md): the OneVLA release's 120 steps for every manipulation task; SimplerEnv's
 # own cap of each task is `BridgeTask.simpler_max_steps` (60, or 120 for the eggplant).
 MANI_MAX_STEPS = 120
-# Navigation (DESIGN.md 3.4): VLN-CE's cap; the OneVLA release's early stop forces STOP after 200 steps or
+# Navigation: VLN-CE's cap; the OneVLA release's early stop forces STOP after 200 steps or
 # after 25 steps without progress toward the goal (options of the nav envs).
 NAV_MAX_STEPS = 500
 ONEVLA_FORCE_STOP_STEPS = 200

@@ -1,4 +1,4 @@
-"""End-effector delta control through mink differential IK (DESIGN.md 3.1).
+"""End-effector delta control through mink differential IK.
 
 SimplerEnv's `arm_pd_ee_target_delta_pose_align2` convention: each action's translation is added in
 base-frame axes and its rotation applied in base-frame axes about the end-effector origin, both onto the
@@ -38,7 +38,7 @@ IK_ITERATIONS = 1  # differential IK solves per control step (the residual carri
 IK_POS_TOL = 0.01  # [m] residual above which a target counts as unreachable and the command is held
 IK_ROT_TOL = 0.1  # [rad]
 POSTURE_COST = 1e-3  # keeps the redundant directions near home without pulling the tool centre
-SOLVER = "daqp"  # 7x faster than osqp here (DESIGN.md 4)
+SOLVER = "daqp"  # 7x faster than osqp here (measured on a CPU)
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Choosing MuJoCo's OpenGL backend before mujoco is first imported (DESIGN.md 4).
+"""Choosing MuJoCo's OpenGL backend before mujoco is first imported.
 
 mujoco reads `MUJOCO_GL` once, at its first import; set later it is ignored and the renderer fails. So
 `onevla.sim` calls `choose_backend()` on import. An unset variable becomes, on a headless Linux machine, the
@@ -144,8 +144,8 @@ def preload_triton() -> None:
 
 
 def shadowless_renderer(model, size: int):
-    """A `mujoco.Renderer` of `size` x `size` px with shadows off (DESIGN.md 4: on software GL the shadow
-    maps are most of a frame's cost); a renderer that cannot start is a clear RenderError."""
+    """A `mujoco.Renderer` of `size` x `size` px with shadows off (on software GL the shadow maps
+    are most of a frame's cost); a renderer that cannot start is a clear RenderError."""
     import mujoco
 
     try:

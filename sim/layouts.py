@@ -68,7 +68,7 @@ class EpisodeLayout:
     light_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] key light position offset
     camera_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] third-person camera position offset
     lookat_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] third-person look-at point offset
-    resample_count: int = 0  # how many drawn layouts were rejected as overlapping (recorded, DESIGN.md)
+    resample_count: int = 0  # how many drawn layouts were rejected as overlapping and redrawn (recorded)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -7,7 +7,7 @@ is MuJoCo's `T_world_geom` (`data.geom_xpos`, `data.geom_xmat`); the fixed per-t
 `T_geom_object` lives in the meshcat object's own matrix, because meshcat's animation tracks carry only a
 position and a quaternion, never a scale. So meshcat's object lands at `T_world_geom @ T_geom_object`.
 
-meshcat conventions that the corrections absorb (DESIGN.md 4): box sizes are full lengths (MuJoCo gives half
+meshcat conventions that the corrections absorb: box sizes are full lengths (MuJoCo gives half
 sizes); three.js cylinders run along their Y axis (MuJoCo's along Z: rotate +90 deg about X); a matrix is
 sent column-major (three.js `Matrix4.fromArray`); a quaternion is (x, y, z, w) in three.js (MuJoCo's is w
 first). meshcat has no plane (a large thin box whose top face is the plane), no capsule (a trimesh capsule

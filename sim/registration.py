@@ -1,4 +1,4 @@
-"""gymnasium registration of every OneVLA env under the `OneVLA` namespace (DESIGN.md 3.2).
+"""gymnasium registration of every OneVLA env under the `OneVLA` namespace.
 
 Importing this module registers them (idempotently), so either `import onevla.sim.registration` before
 `gymnasium.make("OneVLA/WidowX-PutCarrotOnPlate-v0")`, or let gymnasium import it:
@@ -14,7 +14,7 @@ from onevla.sim.tasks import TASKS
 
 BRIDGE_ENTRY_POINT = "onevla.sim.bridge_env:BridgeEnv"
 NAV_ENTRY_POINT = "onevla.sim.nav.nav_env:NavEnv"
-# Navigation: one env per instruction style (DESIGN.md 3.4); split and turn angle are keyword options.
+# Navigation: one env per instruction style; split and turn angle are keyword options.
 NAV_ENV_IDS = {"OneVLA/Nav-R2R-v0": "r2r", "OneVLA/Nav-RxR-v0": "rxr"}  # env id -> style
 
 

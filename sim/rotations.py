@@ -1,4 +1,4 @@
-"""Rotation conventions used by the action contract (DESIGN.md 3.1): extrinsic x-y-z Euler angles."""
+"""Rotation conventions used by the action contract: extrinsic x-y-z Euler angles."""
 
 import numpy as np
 

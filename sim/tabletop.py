@@ -51,7 +51,7 @@ def build_scene(
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0  # stiff tangential contact: grasped objects do not creep out of the fingers
-    # Software GL: shadows and multisampling are 40x the cost of a frame (DESIGN.md 4).
+    # Software GL: shadows and multisampling are 40x the cost of a frame.
     spec.visual.quality.shadowsize = 0
     spec.visual.quality.offsamples = 0
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]

@@ -40,12 +40,12 @@ def _imported_after(statement: str) -> set[str]:
 
 
 def test_model_never_imports_the_simulator():
-    """DESIGN.md 2: model/ never imports mujoco or sim/."""
+    """model/ never imports mujoco or sim/: it knows the action layout only through its config."""
     modules = _imported_after("import onevla.model.modeling, onevla.model.processor")
     assert "mujoco" not in modules and not any(m.startswith("onevla.sim") for m in modules)
 
 
 def test_sim_never_imports_torch():
-    """DESIGN.md 2: a user who only wants the environments or the datasets needs no torch."""
+    """A user who only wants the environments or the datasets needs no torch."""
     modules = _imported_after("import onevla.sim.registration, onevla.sim.data.generate, onevla.sim.suites")
     assert "torch" not in modules and "transformers" not in modules

@@ -1,4 +1,4 @@
-"""The README's Python quickstart runs as written (STYLE.md 11)."""
+"""The README's Python quickstart runs as written."""
 
 import re
 from pathlib import Path

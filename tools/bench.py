@@ -1,6 +1,6 @@
 """`onevla bench`: how much the simulator's hot paths cost beyond the bare MuJoCo and mink calls they wrap.
 
-Absolute timings depend on the machine (software GL here, DESIGN.md 4), so every metric is a ratio measured
+Absolute timings depend on the machine (software GL here), so every metric is a ratio measured
 side by side in one run, or a per-call cost with a loose goal: a regression in our own code shows up as a
 ratio above its goal on any machine.
 
@@ -122,7 +122,7 @@ class _BareStep:
     """
 
     def __init__(self, env):
-        import mujoco  # after onevla.sim chose the GL backend (DESIGN.md 4)
+        import mujoco  # after onevla.sim chose the GL backend (mujoco reads MUJOCO_GL at import)
 
         self.env = env  # the unwrapped BridgeEnv
         self.data = mujoco.MjData(env.model)

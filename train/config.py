@@ -1,6 +1,6 @@
 """Training configuration: one frozen dataclass for a run, named training presets, and the curriculum.
 
-The paper's three stages (DESIGN.md 3.7) are data, built by `stages(config)`:
+The paper's three stages are data, built by `stages(config)`:
 1. manipulation + VQA (L_action on manipulation samples, L_vlm on VQA answers);
 2. + navigation (task sampling navigation:manipulation = `nav_share` : 1 - `nav_share`, 6:4 by default);
 3. + chain-of-thought (embodied samples carry their CoT with probability `cot_prob`; L_text).
@@ -10,7 +10,7 @@ single-task ablation; `mani` is also what a run on manipulation data alone needs
 
 Learning rates per module (language model, vision-language merger, vision tower, action head): the paper's
 fine-tuning rates for the pretrained `paper` preset; rates that train from random init for `tiny`/`small`
-(DESIGN.md 3.7: a randomly initialised tower is never frozen). `TRAIN_PRESETS` holds them, with the rest of
+(a randomly initialised tower is never frozen). `TRAIN_PRESETS` holds them, with the rest of
 each preset's recipe (batch, steps, warm-up, EMA, noise draws); any field can be overridden on the command
 line, and the resolved config is saved as `RUN/train_config.json`.
 """
@@ -57,7 +57,7 @@ class TrainConfig:
     vqa_share: float = 0.1  # VQA's share of all samples in every stage (0: none)
     cot_prob: float = 0.5  # stage 3: probability an embodied sample carries its chain of thought
     stage_fractions: tuple[float, float, float] = (0.4, 0.3, 0.3)  # share of steps of stages 1, 2, 3
-    augment_px: int = 4  # +-px random shift of every training image (DESIGN.md 3.6a); 0: off
+    augment_px: int = 4  # +-px random shift of every training image (DrQ); 0: off
     frame_cache_mb: int = FRAME_CACHE_MB  # [MiB] decoded images held per process (fits the demo); 0: off
     # Batches through the processor's fast path (cached prompts, batched pixels); False: the per-sample Qwen
     # processor, the reference it equals bit for bit (model/processor.py), for comparison.
@@ -137,9 +137,10 @@ class TrainConfig:
         return dataclasses.replace(self, **filled)
 
 
-# The recipe of each preset. tiny/small: from random init (DESIGN.md 3.6a's prototype recipe: batch 32 with
-# 4 noise draws, 100 warm-up steps, EMA, grad clip 1); the backbone trains at a lower rate than the head
-# (at the head's rate the random-init language model's features move faster than the head can follow).
+# The recipe of each preset. tiny/small: from random init (the recipe that trained a from-scratch prototype
+# on a CPU: batch 32 with 4 noise draws, 100 warm-up steps, EMA, grad clip 1); the backbone trains at a
+# lower rate than the head (at the head's rate the random-init language model's features move faster than
+# the head can follow).
 # paper: the OneVLA paper's fine-tuning rates for a pretrained backbone. lambda_keypoints: tiny/small learn
 # to find objects from a direct signal (a KL divergence per keypoint map, a few nats at init, so weight 1
 # puts it beside the action loss); the paper preset trains as the paper does, without it.

@@ -2,7 +2,8 @@
 
 What one sample is. A training sample is one of three kinds (`KINDS`):
 - "mani": one frame of a manipulation dataset: the model's cameras, instruction, state, and the action
-  chunk of the next `head.horizon` frames (padded past the episode's end, with its mask; DESIGN.md 3.5);
+  chunk of the next `head.horizon` frames (padded past the episode's end with the terminal action, with
+  its mask);
 - "navi": the same for a navigation dataset, plus earlier frames of the first camera chosen by the model's
   one history rule (`onevla.model.processor.history_indices`);
 - "vqa": one VQA row of any dataset: the row frame's images, the question and the answer; no actions.
@@ -268,7 +269,7 @@ class TrainData:
         with_text: carry the frame's chain of thought (None when the frame has none; ignored for VQA).
         augment_px: shift every image (history frames too) by its own random integer offset (dy, dx) in
         [-augment_px, augment_px] [px] drawn from `rng`, padding by edge replication and cropping back to
-        the stored size (DESIGN.md 3.6a's +-4 px random shift); 0 draws nothing and returns stored pixels
+        the stored size (DrQ's random shift, `random_shift`); 0 draws nothing and returns stored pixels
         (the frame cache's read-only arrays themselves: copy before writing into them).
         Embodied samples of datasets with image keypoints carry them (when their camera is the model's first),
         moved with their image's shift."""
@@ -370,7 +371,7 @@ def _pairs(root_index: int, values: np.ndarray) -> np.ndarray:
 
 
 def _task_type(reader: DatasetReader) -> str:
-    """The dataset's task type, from its frames' task_type column (one per dataset: DESIGN.md 3.5)."""
+    """The dataset's task type, from its frames' task_type column (a dataset holds one suite, so one type)."""
     found: set[str] = set()
     paths = sorted({reader.data_path(e) for e in range(reader.num_episodes)})
     for path in paths:
@@ -401,8 +402,9 @@ def random_shift(
 ) -> tuple[np.ndarray, tuple[int, int]]:
     """(H, W, 3) -> ((H, W, 3), (dy, dx)): the image moved by a random integer offset (dy, dx) in
     [-pad_px, pad_px] [px] (out[y, x] = image[y - dy, x - dx], edge pixels replicated where that falls
-    outside), and that offset: DrQ's random shift (Kostrikov et al. 2020), as DESIGN.md 3.6a's prototype
-    used it. The result is always a new, writeable array: `image` (a cached, read-only one) is only read."""
+    outside), and that offset: DrQ's random shift (Kostrikov et al. 2020), +-4 px by default
+    (`augment_px`). The result is always a new, writeable array: `image` (a cached, read-only one) is only
+    read."""
     dy, dx = (int(v) for v in rng.integers(-pad_px, pad_px + 1, size=2))
     h, w = image.shape[:2]
     padded = np.pad(image, ((pad_px, pad_px), (pad_px, pad_px), (0, 0)), mode="edge")

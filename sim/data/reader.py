@@ -1,4 +1,4 @@
-"""Read a LeRobot v3.0 dataset (DESIGN.md 3.5) with numpy, pyarrow and Pillow only.
+"""Read a LeRobot v3.0 dataset with numpy, pyarrow and Pillow only.
 
 Also the one definition of how features map to Arrow columns (`arrow_type`, `data_schema`,
 `episodes_schema`), which the writer and the checker import:
@@ -409,7 +409,7 @@ class DatasetReader:
 
     def action_chunk(self, index: int, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """Actions of frames index .. index + horizon - 1 of the frame's episode, padded past its end with the
-        terminal action (DESIGN.md 3.5): STOP for "navi", zero deltas and the episode's last gripper command
+        terminal action: STOP for "navi", zero deltas and the episode's last gripper command
         for "mani".  -> (horizon, A) float32 actions, (horizon,) bool mask (True: a real frame)."""
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1; got {horizon}")
@@ -477,7 +477,7 @@ def geometry_mismatch(episodes: list[dict]) -> str | None:
 
 
 def terminal_action(task_type: str, last_action: np.ndarray, where: str = "") -> np.ndarray:
-    """The action that pads a chunk past an episode's end (DESIGN.md 3.5).  (A,) float32 in the unified
+    """The action that pads a chunk past an episode's end.  (A,) float32 in the unified
     layout: the STOP one-hot for navigation, zero deltas and the last gripper command for manipulation."""
     if last_action.shape != (C.ACTION_DIM,):
         raise DataError(

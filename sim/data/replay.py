@@ -1,4 +1,4 @@
-"""Re-render a recorded episode from its stored simulator states, at any resolution (DESIGN.md 3.5).
+"""Re-render a recorded episode from its stored simulator states, at any resolution.
 
 The episode's EP_SCENE holds `env.layout_dict()`: the env config, the layout and the episode seed. We
 build the env with that config (image size and cameras overridden), `reset(seed=episode_seed)` rebuilds

@@ -1,4 +1,4 @@
-"""The on-disk episode format: LeRobotDataset v3.0 (DESIGN.md 3.5), its feature names and path templates.
+"""The on-disk episode format: LeRobotDataset v3.0, its feature names and path templates.
 
 One dataset per suite and robot (one fps and one feature schema each). Layout under the dataset root:
 

@@ -1,6 +1,6 @@
 """Visual question answering from simulator truth: questions about the current frame of a Bridge env, with
 answers right by construction, for the vision-language loss to mix in (stage 1 of the curriculum trains
-manipulation + VQA, DESIGN.md 3.7).
+manipulation + VQA, `train/config.py`).
 
 Each question type is one function `(env, rng) -> VQAItem | None` in the one registry `VQA_TYPES`. A type
 returns None when it does not apply to the frame (nothing to compare) or when its answer would be

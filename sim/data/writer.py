@@ -1,4 +1,4 @@
-"""Write a LeRobot v3.0 dataset (DESIGN.md 3.5), one episode at a time, atomically.
+"""Write a LeRobot v3.0 dataset, one episode at a time, atomically.
 
 Two steps, so that the expensive one runs in worker processes:
 1. `encode_episode(spec, frames)` (in a worker) validates every frame against the spec, PNG-encodes the

@@ -1,6 +1,6 @@
-"""The differential-drive base (ROBOTS.md: no standard model, ours) and its wheel-level command controller.
+"""The differential-drive base (our own: there is no standard model) and its wheel-level command controller.
 
-Numbers (written down as ROBOTS.md asks): a round chassis 0.35 m across, two driven wheels of radius
+Numbers: a round chassis 0.35 m across, two driven wheels of radius
 0.05 m, 0.30 m apart, on a lateral axle through the chassis centre, velocity actuators on the wheels;
 two frictionless ball casters (front and back) carry the rest of the weight. Top speed 0.5 m/s and
 1.5 rad/s; a mast to an egocentric RGB camera 1.25 m above the floor, looking straight ahead with a
@@ -8,7 +8,7 @@ two frictionless ball casters (front and back) carry the rest of the weight. Top
 
 Collisions are the real contacts of the chassis cylinder: it meets walls and furniture with low friction, so
 at a grazing angle the wall's reaction pushes the base sideways, the wheels skid, and it slides along;
-head-on the reaction is along the wheels and the base stops (DESIGN.md 3.4, close to VLN-CE's sliding rule).
+head-on the reaction is along the wheels and the base stops (close to VLN-CE's sliding rule).
 
 Frames: base x forward, y left, z up; the free joint's origin is the chassis centre at axle height.
 """
@@ -125,7 +125,7 @@ def wrap(angle: float) -> float:
 
 @dataclass(frozen=True)
 class CommandConfig:
-    """The discrete commands (DESIGN.md 3.4) and how the wheel-level controller executes them."""
+    """The discrete commands (FORWARD, TURN, STOP) and how the wheel-level controller executes them."""
 
     forward: float = 0.25  # [m] FORWARD distance
     turn_deg: float = 15.0  # [deg] TURN_LEFT / TURN_RIGHT angle (30 as the OneVLA release's option)

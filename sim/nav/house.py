@@ -1,4 +1,4 @@
-"""Multi-room houses from a seed: rooms of distinct types, doorways, colours and furniture (DESIGN.md 3.4).
+"""Multi-room houses from a seed: rooms of distinct types, doorways, colours and furniture.
 
 A house is pure data (`House`, JSON-able); `sim/nav/scene.py` builds its MuJoCo model. Generation:
 1. A footprint of about `area_per_room` square metres per room, split recursively (binary space

@@ -1,4 +1,4 @@
-"""Instructions written from an episode's reference path, in two styles (DESIGN.md 3.4):
+"""Instructions written from an episode's reference path, in two styles:
 
 - R2R-like: one to three sentences, about 30 words: the rooms left and entered, the turns at doorways, a
   landmark or two, where to stop (Anderson et al. 2018).

@@ -1,5 +1,5 @@
 """The navigation environment: the differential-drive base in a generated house, VLN-CE's discrete commands
-on the real dynamics, R2R- or RxR-style instructions, VLN-CE's metrics (DESIGN.md 3.2, 3.4).
+on the real dynamics, R2R- or RxR-style instructions, VLN-CE's metrics.
 
 Each `step` takes the 11-dim unified action and executes the command of its largest value among dims 0-3
 (FORWARD 0.25 m, TURN_LEFT, TURN_RIGHT by `turn_deg`, STOP; the manipulation dims are ignored) with the

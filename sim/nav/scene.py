@@ -39,7 +39,7 @@ def build_spec(house: House) -> mujoco.MjSpec:
     spec.compiler.degree = False
     spec.option.timestep = PHYSICS_DT
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    # Software GL: shadows and multisampling are 40x the cost of a frame (DESIGN.md 4).
+    # Software GL: shadows and multisampling are 40x the cost of a frame.
     spec.visual.quality.shadowsize = 0
     spec.visual.quality.offsamples = 0
     spec.visual.headlight.ambient = [0.45, 0.45, 0.45]

@@ -1,6 +1,6 @@
 """A house ready to navigate: its description, compiled model and occupancy grid, built once per house.
 
-Houses come from fixed seeds per split (DESIGN.md 3.4): `train` houses are numbered 0 .. N_HOUSES["train"]-1
+Houses come from fixed seeds per split: `train` houses are numbered 0 .. N_HOUSES["train"]-1
 from their own seed range; `val_seen` episodes are new episodes in those same houses; `val_unseen` houses come
 from a disjoint seed range and use the held-out furniture/colour combinations (assets/furniture.py), so their
 layouts and some of their looks never appear in training. A house whose sub-seed fails (a layout that does

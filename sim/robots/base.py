@@ -25,7 +25,7 @@ class ArmInfo:
     velocity_limits: tuple[float, ...]  # [rad/s] per arm joint, used by the IK
 
     def finger_target(self, gripper_cmd: float) -> float:
-        """Map an absolute gripper command in [-1, 1] linearly to the finger joint range (DESIGN.md 3.1)."""
+        """Map an absolute gripper command in [-1, 1] linearly to the finger range (-1 closed, +1 open)."""
         g = float(np.clip(gripper_cmd, -1.0, 1.0))
         return self.finger_closed + 0.5 * (g + 1.0) * (self.finger_open - self.finger_closed)
 

@@ -1,9 +1,10 @@
 """WidowX 250 6-DoF (Interbotix wx250s), the arm of Bridge and SimplerEnv, built with `mujoco.MjSpec`.
 
-Kinematics and limits from ../shared/ROBOTS.md. Collision geometry is made of primitives (capsules and
-boxes); masses sum to about 2.2 kg. Gains follow SimplerEnv's tuned WidowX (stiffness about 1000) rather
-than Menagerie's kp 50, which sags about 25 mm under gravity; such gains need `implicitfast`, which the
-scene sets. The two fingers are coupled by an equality constraint and driven by one position actuator.
+Kinematics and limits are the arm's published ones (`_CHAIN`). Collision geometry is made of primitives
+(capsules and boxes); masses sum to about 2.2 kg. Gains follow SimplerEnv's tuned WidowX (stiffness about
+1000) rather than Menagerie's kp 50, which sags about 25 mm under gravity; such gains need `implicitfast`,
+which the scene sets. The two fingers are coupled by an equality constraint and driven by one position
+actuator.
 """
 
 import mujoco
@@ -50,7 +51,7 @@ _CHAIN = (
     ("gripper_link", (0.065, 0, 0), "wrist_rotate", (1, 0, 0), (-3.14158, 3.14158), 0.2, None, None),
 )
 
-HOME_ARM_Q = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0)  # [rad] waist .. wrist_rotate (ROBOTS.md)
+HOME_ARM_Q = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0)  # [rad] waist .. wrist_rotate: the arm's home configuration
 # Where episodes start: SimplerEnv's Bridge reset pose, with the wrist angle trimmed so the gripper points
 # straight down (shoulder + elbow + wrist angle = pi/2); the tool centre is about 0.12 m above the table.
 READY_ARM_Q = (0.0, 0.04, 0.22, 0.0, 1.3108, 0.0)  # [rad]
@@ -75,7 +76,7 @@ PAD_RGBA = (0.35, 0.35, 0.38, 1.0)
 
 def add_widowx(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefix: str = "") -> ArmInfo:
     """Add the arm to `spec` under `parent` at `pos`; return its names. Sets radians on the compiler."""
-    # ROBOTS.md is in radians; MjSpec defaults to degrees, which would shrink every range to a fraction.
+    # `_CHAIN` is in radians; MjSpec defaults to degrees, which would shrink every range to a fraction.
     spec.compiler.degree = False
     p = prefix
     base = parent.add_body(name=f"{p}base_link", pos=list(pos))
@@ -212,8 +213,8 @@ def widowx_info(prefix: str = "") -> ArmInfo:
 
 
 def add_keyframes(spec: mujoco.MjSpec, info: ArmInfo) -> mujoco.MjModel:
-    """Add the `home` (ROBOTS.md, fingers closed) and `ready` (gripper open) keyframes, other bodies at their
-    default poses, and compile."""
+    """Add the `home` (`HOME_ARM_Q`, fingers closed) and `ready` (gripper open) keyframes, other bodies at
+    their default poses, and compile."""
     model = spec.compile()
     for key, arm_q, gripper_cmd in (("home", HOME_ARM_Q, -1.0), ("ready", READY_ARM_Q, 1.0)):
         qpos = model.qpos0.copy()

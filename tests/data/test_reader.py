@@ -121,7 +121,7 @@ def test_stats_are_loaded_as_arrays(tiny):
     assert S.COT not in stats and S.TASK_TYPE not in stats
 
 
-# --- faults (RELIABILITY: Data, rows 3 and 4) -----------------------------------------------------------
+# --- faults: damaged files, missing or other codebase_version -----------------------------------------------
 def test_missing_info_json_is_an_error_naming_it(tmp_path):
     with pytest.raises(DataError, match=r"meta/info.json: no such file"):
         DatasetReader(tmp_path)

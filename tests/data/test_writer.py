@@ -21,7 +21,7 @@ from onevla.sim.data.writer import DatasetWriter, encode_episode
 CAM = S.IMAGE_PREFIX + C.CAM_THIRD_PERSON
 
 
-# --- validation at encode time (RELIABILITY: Data, first row) ----------------------------------------------
+# --- validation at encode time: a bad frame is refused, naming the feature ----------------------------------
 @pytest.mark.parametrize("key", TINY_SPEC.frame_keys())
 def test_frame_missing_a_feature_is_refused_naming_it(key):
     frames = random_frames(4, seed=0)
@@ -189,7 +189,7 @@ def test_encoded_episode_survives_pickling():
     assert np.array_equal(again.stats[S.STATE]["mean"], episode.stats[S.STATE]["mean"])
 
 
-# --- resume and kills (RELIABILITY: Data, second row) -----------------------------------------------------
+# --- resume and kills: a killed writer leaves a dataset that loads ------------------------------------------
 def test_resumed_writer_continues_indices_and_tasks(tmp_path):
     write_tiny_dataset(tmp_path, lengths=(5, 7))
     writer = DatasetWriter(tmp_path, TINY_SPEC)

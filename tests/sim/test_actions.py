@@ -1,5 +1,5 @@
-"""The unified action at the env boundary: bad actions are rejected untouched (RELIABILITY.md), and good
-ones follow DESIGN.md 3.1's base-frame, target-accumulating convention."""
+"""The unified action at the env boundary: bad actions are rejected untouched (before they reach
+`data.ctrl`), and good ones follow the base-frame, target-accumulating convention of `sim/controller.py`."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The unified action and state layouts of contracts.py (DESIGN.md 3.1, 3.2)."""
+"""The unified action and state layouts of contracts.py."""
 
 import numpy as np
 

@@ -1,4 +1,4 @@
-"""Episodes are functions of their seed and actions (RELIABILITY.md, Simulation)."""
+"""Episodes are functions of their seed and actions."""
 
 import mujoco
 import numpy as np

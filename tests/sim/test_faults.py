@@ -1,4 +1,4 @@
-"""Faults inside a step: diverging physics and failing IK (RELIABILITY.md, Simulation)."""
+"""Faults inside a step: diverging physics and failing IK."""
 
 import mink
 import numpy as np

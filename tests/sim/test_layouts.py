@@ -1,4 +1,4 @@
-"""Episode layouts: the 24 fixed benchmark configurations and the drawn training layouts (DESIGN.md 3.3)."""
+"""Episode layouts: the 24 fixed benchmark configurations and the drawn training layouts."""
 
 import itertools
 

@@ -17,7 +17,7 @@ CHROMIUM = "/usr/bin/chromium"
 WIDTH, HEIGHT = 640, 480  # [px] the window
 pytestmark = pytest.mark.browser
 
-# DESIGN.md 4: WebGL in headless Chromium needs --no-sandbox and --enable-unsafe-swiftshader; the rest keeps
+# WebGL in headless Chromium needs --no-sandbox and --enable-unsafe-swiftshader; the rest keeps
 # it off the network (background updates, sync, QUIC) and out of any existing profile.
 FLAGS = (
     "--headless",
