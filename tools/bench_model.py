@@ -26,6 +26,7 @@ token counts, they are a record (goal None), not a verdict: they say where a tra
 import statistics
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,18 @@ MANI_INSTRUCTION = "put the carrot on the plate"
 NAV_INSTRUCTION = ("Walk out of the bedroom and turn left. Go down the hallway past the sofa and stop in "
                    "front of the kitchen table.")  # fmt: skip
 VQA_QUESTION, VQA_ANSWER = "Is the carrot to the left of the plate?", "yes"
+
+
+@contextmanager
+def torch_threads(n: int):
+    """torch on `n` thread(s) inside the block, its thread count restored after (the bench times one
+    thread, as `train_samples_per_s` does, so timings do not depend on the machine's core count)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _observation(image_size: int, cameras: tuple[str, ...]):
@@ -80,13 +93,9 @@ def _preset_model(preset: str):
 
 def chunk_vs_backbone(preset: str, reps: int) -> tuple[dict, dict]:
     """(metric, raw timings) of one preset."""
-    import torch
-
     from onevla.model import batch as B
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         config, model, batch = _preset_model(preset)
         head = config.head
         mask = batch[B.ATTENTION_MASK].bool()
@@ -112,8 +121,6 @@ def chunk_vs_backbone(preset: str, reps: int) -> tuple[dict, dict]:
                 if i >= WARMUP:
                     t_backbone.append(b)
                     t_chunk.append(c)
-    finally:
-        torch.set_num_threads(threads)
     ratio = float(statistics.median(c / b for c, b in zip(t_chunk, t_backbone, strict=True)))
     goal = CHUNK_GOAL.get(preset)
     metric = {"value": ratio, "goal": goal, "ok": goal is None or ratio <= goal, "unit": "ratio"}
@@ -164,9 +171,7 @@ def cached_speedup(preset: str, reps: int) -> tuple[dict, dict]:
     """(metric, raw timings) of one preset: recomputed-backbone chunk time / cached chunk time."""
     from onevla.model import batch as B
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         config, model, batch = _preset_model(preset)
         head = config.head
         shape = (batch[B.INPUT_IDS].shape[0], head.horizon, head.action_dim)
@@ -197,8 +202,6 @@ def cached_speedup(preset: str, reps: int) -> tuple[dict, dict]:
                 if i >= WARMUP:
                     t_cached.append(c)
                     t_recomputed.append(r)
-    finally:
-        torch.set_num_threads(threads)
     ratio = float(statistics.median(r / c for r, c in zip(t_recomputed, t_cached, strict=True)))
     goal = CACHED_GOAL.get(preset)
     metric = {"value": ratio, "goal": goal, "ok": goal is None or ratio >= goal, "unit": "ratio",
@@ -256,9 +259,7 @@ def flops_per_sample(preset: str) -> dict[str, dict]:
     from onevla.tools.flops import count
 
     config = trainer_model_config(preset)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as the timed parts: counting does not depend on it, only its cost does
-    try:
+    with torch_threads(1):  # as the timed parts: counting does not depend on it, only its cost does
         model = untrained_model(config).train()
         out = {}
         for kind, sample in flop_samples(config).items():
@@ -272,8 +273,6 @@ def flops_per_sample(preset: str) -> dict[str, dict]:
             model.zero_grad(set_to_none=True)
             out[kind] = {"flops": report.total, "tokens": int(batch[B.INPUT_IDS].shape[1]),
                          "matmul_share": report.matmul_share, "by_op": report.by_op}  # fmt: skip
-    finally:
-        torch.set_num_threads(threads)
     return out
 
 

@@ -196,12 +196,10 @@ class _Trainer:
 
 def _one_thread(fn):
     """`fn()` with torch on `PERF_THREADS` thread(s), the thread count restored after."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(PERF_THREADS)
-    try:
+    from onevla.tools.bench_model import torch_threads
+
+    with torch_threads(PERF_THREADS):
         return fn()
-    finally:
-        torch.set_num_threads(threads)
 
 
 def train_mfu(bridge: Path, blocks: int, batch: int = PERF_BATCH) -> tuple[dict, dict]:
