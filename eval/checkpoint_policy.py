@@ -2,9 +2,9 @@
 
 The model has two verbs (`compute_loss`, `sample_actions`) and knows nothing of episodes; this wrapper owns
 what lies between an env observation and the simulator, so eval and a policy server share it:
-- observation -> `Sample` (the model's cameras, instruction, state, task; for navigation the frame history
-  chosen by the model's one rule, `onevla.model.processor.history_indices`); the model's own processor and
-  normaliser do the rest, exactly as in training;
+- observation -> `Sample` (the model's cameras for the task, instruction, state, task; for navigation the
+  frame history chosen by the model's one rule, `onevla.model.processor.history_indices`); the model's own
+  processor and normaliser do the rest, exactly as in training;
 - action chunks: the model predicts (T, 11); the first `execute` are executed before it is asked again, or,
   with `ensemble`, it is asked every step and the overlapping predictions for a step are averaged (ACT);
 - post-processing of each executed action: clip to the action bounds, binarise the gripper, navigation
@@ -216,7 +216,7 @@ class CheckpointPolicy:
         self._step = 0  # env steps taken this episode (= index of the next action)
         self._queue: deque[np.ndarray] = deque()  # raw actions still to execute from the last chunk
         self._chunks: list[tuple[int, np.ndarray]] = []  # ensemble: (step of the call, (T, 11) raw chunk)
-        self._frames: list[np.ndarray] = []  # navigation: the first camera's frame of every step so far
+        self._frames: list[np.ndarray] = []  # navigation: the first nav camera's frame of every step so far
         self.texts: list[str] = []
         self.call_steps: list[int] = []
         self.history_steps: list[int] = []
@@ -237,7 +237,7 @@ class CheckpointPolicy:
                 self._queue.extend(self._predict(obs)[: self.config.execute])
             raw = self._queue.popleft()
         if task == C.TASK_NAVI:
-            self._frames.append(np.asarray(obs[C.OBS_IMAGES][self.model.config.cameras[0]]))
+            self._frames.append(np.asarray(obs[C.OBS_IMAGES][self.model.config.nav_cameras[0]]))
         self._step += 1
         return postprocess(raw, task, self.config)
 
@@ -256,7 +256,7 @@ class CheckpointPolicy:
     def observation_sample(self, obs: dict) -> Sample:
         """The `Sample` the model sees for `obs` at the current step (blanked when blind). Navigation: the
         history is this episode's earlier frames at `history_indices(step, max_history_frames)`."""
-        cameras = self.model.config.cameras
+        cameras = self.model.config.cameras(obs[C.OBS_TASK])
         missing = [c for c in cameras if c not in obs[C.OBS_IMAGES]]
         if missing:
             raise ConfigError(

@@ -66,7 +66,7 @@ def probe(config: ProbeConfig) -> dict:
     out: dict[str, dict] = {}
     for env_id in get_suite("bridge").env_ids:
         env = gym.make(env_id, split=config.split, randomization=config.randomization,
-                       cameras=tuple(model.config.cameras))  # fmt: skip
+                       cameras=tuple(model.config.mani_cameras))  # fmt: skip
         u = env.unwrapped
         actions, to_source, to_target, errors = [], [], [], []
         try:

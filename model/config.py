@@ -170,7 +170,12 @@ class OneVLAConfig:
     head: ActionHeadConfig = field(default_factory=ActionHeadConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     layout: ActionLayout = field(default_factory=ActionLayout)
-    cameras: tuple[str, ...] = ("third_person",)  # observation images used, in this order
+    # Observation images each task type feeds the model, in this order (checked against every dataset at
+    # load time and every observation): manipulation's first camera carries the keypoint maps, navigation's
+    # first gives the history frames. A config.json of one camera list (`cameras`, written before cameras
+    # were per task) reads as manipulation's.
+    mani_cameras: tuple[str, ...] = ("third_person",)
+    nav_cameras: tuple[str, ...] = ("ego",)
     max_history_frames: int = 8  # navigation: earlier frames shown, chosen by history_indices
     use_state: bool = True  # feed the proprioceptive state to the head as a token
     keypoint_dim: int = 6  # (x, y) per keypoint: one map each (loss.lambda_keypoints; 0: no keypoint head)
@@ -179,8 +184,10 @@ class OneVLAConfig:
 
     def __post_init__(self):
         _choice("preset", self.preset, (*PRESETS, "custom"))
-        if not self.cameras:
-            raise ConfigError("cameras must name at least one observation image")
+        for name in ("mani_cameras", "nav_cameras"):
+            cameras = getattr(self, name)
+            if not cameras or len(set(cameras)) != len(cameras):
+                raise ConfigError(f"{name} must name observation images, each once; got {cameras}")
         if self.max_history_frames < 0:
             raise ConfigError(f"max_history_frames must be >= 0; got {self.max_history_frames}")
         if self.keypoint_dim < 0:
@@ -194,6 +201,11 @@ class OneVLAConfig:
             )
         if self.head.use_state_token and not self.use_state:
             raise ConfigError("head.use_state_token needs use_state=True (the token is made from the state)")
+
+    def cameras(self, task: str) -> tuple[str, ...]:
+        """The observation images a sample of task type `task` ("mani" or "navi") feeds the model."""
+        _choice("task", task, TASKS)
+        return self.nav_cameras if task == "navi" else self.mani_cameras
 
 
 def _choice(name: str, value, valid: tuple) -> None:
@@ -245,6 +257,8 @@ def config_from_dict(values: dict) -> OneVLAConfig:
     if not isinstance(values, dict):
         raise ConfigError(f"a OneVLA config must be an object of fields; got {values!r}")
     values = dict(values)
+    if "cameras" in values and "mani_cameras" not in values:  # a config.json of one camera list
+        values["mani_cameras"] = values.pop("cameras")
     kwargs = {}
     for key, cls in _SECTIONS.items():
         section = values.pop(key, None) or {}

@@ -177,20 +177,21 @@ class OneVLAProcessor:
 
     def _prompt_inputs(self, sample: Sample) -> tuple[list[np.ndarray], str]:
         """What a prompt is made of: its images in sequence order (the newest `max_history_frames` history
-        frames at the history size, then the cameras in config order at the image size, each checked and
-        resized) and its text (the question of a VQA sample, else the instruction)."""
+        frames at the history size, then the task's cameras in config order at the image size, each checked
+        and resized) and its text (the question of a VQA sample, else the instruction)."""
         if sample.task not in (NAV, MANI):
             raise ConfigError(f"sample task must be {NAV!r} or {MANI!r}; got {sample.task!r}")
-        missing = [c for c in self.config.cameras if c not in sample.images]
+        cameras = self.config.cameras(sample.task)
+        missing = [c for c in cameras if c not in sample.images]
         if missing:
             raise ConfigError(
-                f"observation lacks camera(s) {missing}; the model uses {list(self.config.cameras)}, the "
-                f"observation has {sorted(sample.images)}"
+                f"observation lacks camera(s) {missing}; the model's {sample.task} samples use "
+                f"{list(cameras)}, the observation has {sorted(sample.images)}"
             )
         vision = self.config.vision
         history = sample.history[-self.config.max_history_frames :] if self.config.max_history_frames else []
         images = [_resize(f, vision.history_image_size) for f in history]
-        images += [_resize(sample.images[c], vision.image_size) for c in self.config.cameras]
+        images += [_resize(sample.images[c], vision.image_size) for c in cameras]
         text = sample.question if sample.question is not None else sample.instruction
         return images, text
 

@@ -88,7 +88,7 @@ def _preset_model(preset: str):
 
     config = make_config(preset, cameras=("third_person", "wrist"))
     model = untrained_model(config)
-    return config, model, model.processor([_observation(config.vision.image_size, config.cameras)])
+    return config, model, model.processor([_observation(config.vision.image_size, config.mani_cameras)])
 
 
 def chunk_vs_backbone(preset: str, reps: int) -> tuple[dict, dict]:
@@ -227,12 +227,12 @@ def flop_samples(config) -> dict:
     state = np.zeros(head.state_dim, np.float32)
     keypoints = np.zeros(config.keypoint_dim, np.float32) if config.keypoint_dim else None
     return {
-        "mani": Sample(images={c: image(size) for c in config.cameras}, instruction=MANI_INSTRUCTION,
+        "mani": Sample(images={c: image(size) for c in config.mani_cameras}, instruction=MANI_INSTRUCTION,
                        state=state, task="mani", actions=actions, keypoints=keypoints),
-        "navi": Sample(images={c: image(size) for c in config.cameras}, instruction=NAV_INSTRUCTION,
+        "navi": Sample(images={c: image(size) for c in config.nav_cameras}, instruction=NAV_INSTRUCTION,
                        state=state, task="navi", actions=actions,
                        history=[image(history) for _ in range(config.max_history_frames)]),
-        "vqa": Sample(images={c: image(size) for c in config.cameras}, instruction=MANI_INSTRUCTION,
+        "vqa": Sample(images={c: image(size) for c in config.mani_cameras}, instruction=MANI_INSTRUCTION,
                       state=state, task="mani", question=VQA_QUESTION, answer=VQA_ANSWER),
     }  # fmt: skip
 

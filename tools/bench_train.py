@@ -33,12 +33,9 @@ draws them (`TrainData.sample`: decoding, +-4 px shifts):
   a pair see the same batch (checked equal on the first pair); pairs alternate which path goes first, and
   the metric is the median of the pairs' time ratios. The fast path is measured in its steady state: one
   untimed pass over the data first fills the frame cache and the prompt cache, as the first epoch of a run
-  whose data fits them does (the demo's does); the same pass warms the reference's file cache. The
-  navigation dataset records its `ego` camera, the model reads `third_person`: its frames are given to the
-  model as that camera (the pixels and their cost are the same).
+  whose data fits them does (the demo's does); the same pass warms the reference's file cache.
 """
 
-import dataclasses
 import json
 import os
 import statistics
@@ -119,39 +116,24 @@ def train_metrics(steps: int, mfu_blocks: int = 0, speedup_steps: int = 0) -> tu
 
 # --- train_mfu and train_speedup ----------------------------------------------------------------------------
 class _Source:
-    """One kind's samples as the trainer draws them from one dataset: its `TrainData`, its data order, and
-    the dataset camera read as the model's only camera where the dataset lacks the model's (None: none)."""
+    """One kind's samples as the trainer draws them from one dataset: its `TrainData` and its data order."""
 
     def __init__(self, root: Path, kind: str, mconfig, cache_bytes: int):
-        from onevla.errors import DataError
-        from onevla.sim.data import schema as S
-        from onevla.sim.data.reader import DatasetReader
         from onevla.tools.bench_model import trainer_config
         from onevla.train.data import OrderState, TrainData
 
-        features = DatasetReader(root).features
-        cameras = [k[len(S.IMAGE_PREFIX) :] for k in features if k.startswith(S.IMAGE_PREFIX)]
-        self.camera = None
-        if not set(mconfig.cameras) <= set(cameras):
-            if len(mconfig.cameras) != 1 or not cameras:
-                raise DataError(f"{root}: cameras {cameras} cannot stand for the model's {mconfig.cameras}")
-            self.camera = cameras[0]
-            mconfig = dataclasses.replace(mconfig, cameras=(self.camera,))
         recipe = trainer_config(PERF_PRESET)
         self.kind = kind
         self.augment_px = recipe.augment_px
         self.data = TrainData([root], mconfig, recipe.val_episodes, PERF_SEED, frame_cache_bytes=cache_bytes)
         self.order = OrderState(PERF_SEED, {kind: self.data.size("train", kind)})
 
-    def sample(self, item: int, rng: np.random.Generator, camera: str):
-        """Train item `item` as the trainer draws it (`augment_px` shifts from `rng`), as camera `camera`."""
-        s = self.data.sample("train", self.kind, item, rng, augment_px=self.augment_px)
-        if self.camera is not None:
-            s.images = {camera: s.images[self.camera]}
-        return s
+    def sample(self, item: int, rng: np.random.Generator):
+        """Train item `item` as the trainer draws it (`augment_px` shifts from `rng`)."""
+        return self.data.sample("train", self.kind, item, rng, augment_px=self.augment_px)
 
 
-def _draw(sources: dict, mix, step: int, batch: int, camera: str) -> list:
+def _draw(sources: dict, mix, step: int, batch: int) -> list:
     """The `batch` samples of step `step`: kinds from `draw_kinds(seed, step)`, items in each source's data
     order, each sample's shifts from a generator of (seed, step, position): as `train.data.global_batch`
     (without the chain of thought: stages 1 and 2)."""
@@ -162,7 +144,7 @@ def _draw(sources: dict, mix, step: int, batch: int, camera: str) -> list:
     samples = []
     for i, kind in enumerate(kinds):
         src = sources[kind]
-        samples.append(src.sample(src.order.take(kind), np.random.default_rng([PERF_SEED, step, i]), camera))
+        samples.append(src.sample(src.order.take(kind), np.random.default_rng([PERF_SEED, step, i])))
     return samples
 
 
@@ -214,9 +196,8 @@ def _train_mfu(bridge: Path, blocks: int, batch: int) -> tuple[dict, dict]:
 
     trainer = _Trainer()
     model = trainer.model
-    camera = trainer.config.cameras[0]
     source = _Source(bridge, "mani", trainer.config, FRAME_CACHE_BYTES)
-    prepared = model.processor(_draw({"mani": source}, Mix(mani=1.0), 0, batch, camera))
+    prepared = model.processor(_draw({"mani": source}, Mix(mani=1.0), 0, batch))
     report = count(lambda: trainer.forward_backward(prepared))
     model.zero_grad(set_to_none=True)
     replay = MatmulReplay(report.matmuls)
@@ -283,18 +264,17 @@ def _speedup_pairs(trainer: "_Trainer", name: str, mix, roots: dict, steps: int,
     from onevla.train.data import FRAME_CACHE_BYTES
 
     processor = trainer.model.processor
-    camera = trainer.config.cameras[0]
     paths = {}  # "reference" / "fast" -> (sources, the processor's fast flag)
     for path, cache, fast in (("reference", 0, False), ("fast", FRAME_CACHE_BYTES, True)):
         sources = {k: _Source(roots[k], k, trainer.config, cache) for k, w in mix.weights().items() if w}
         paths[path] = (sources, fast)
-        _warm(sources, processor if fast else None, camera, batch)
+        _warm(sources, processor if fast else None, batch)
 
     def step(path: str, k: int) -> tuple[list[float], dict]:
         """Seconds of the whole step and of its phases (draw, processor, model and update), and its batch."""
         sources, fast = paths[path]
         t0 = time.perf_counter()
-        samples = _draw(sources, mix, k, batch, camera)
+        samples = _draw(sources, mix, k, batch)
         t1 = time.perf_counter()
         processor.fast = fast
         prepared = processor(samples)
@@ -322,13 +302,13 @@ def _speedup_pairs(trainer: "_Trainer", name: str, mix, roots: dict, steps: int,
     return times
 
 
-def _warm(sources: dict, processor, camera: str, batch: int) -> None:
+def _warm(sources: dict, processor, batch: int) -> None:
     """Draw every train item of every source once (filling a frame cache and the readers' file caches) and,
     given a processor, run its fast path over them (filling its prompt cache): the steady state of a run
     past its first epoch."""
     rng = np.random.default_rng(PERF_SEED)
     for src in sources.values():
-        samples = [src.sample(item, rng, camera) for item in range(src.data.size("train", src.kind))]
+        samples = [src.sample(item, rng) for item in range(src.data.size("train", src.kind))]
         if processor is not None:
             processor.fast = True
             for start in range(0, len(samples), batch):

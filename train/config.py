@@ -68,7 +68,8 @@ class TrainConfig:
     save_every: int | None = None  # checkpoint every K steps (and at the end)
     log_every: int = 10  # metrics.jsonl / TensorBoard every K steps
     seed: int = 0  # data order, augmentation, flow noise and init all follow from it
-    cameras: tuple[str, ...] = ()  # model cameras (empty: the preset's)
+    mani_cameras: tuple[str, ...] = ()  # cameras of manipulation samples (empty: the preset's, third_person)
+    nav_cameras: tuple[str, ...] = ()  # cameras of navigation samples (empty: the preset's, ego)
     image_size: int | None = None  # [px] model image size (None: the preset's); data is resized to it
     horizon: int | None = None  # action chunk T (None: the preset's)
     backbone_path: str = ""  # the paper preset: local Qwen2.5-VL-3B-Instruct directory

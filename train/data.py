@@ -1,11 +1,12 @@
 """Training data: datasets on disk (through `onevla.sim.data.reader`) -> model `Sample`s, deterministically.
 
 What one sample is. A training sample is one of three kinds (`KINDS`):
-- "mani": one frame of a manipulation dataset: the model's cameras, instruction, state, and the action
-  chunk of the next `head.horizon` frames (padded past the episode's end with the terminal action, with
-  its mask);
-- "navi": the same for a navigation dataset, plus earlier frames of the first camera chosen by the model's
-  one history rule (`onevla.model.processor.history_indices`);
+- "mani": one frame of a manipulation dataset: the model's manipulation cameras (`mani_cameras`),
+  instruction, state, and the action chunk of the next `head.horizon` frames (padded past the episode's
+  end with the terminal action, with its mask);
+- "navi": the same for a navigation dataset with its navigation cameras (`nav_cameras`), plus earlier
+  frames of the first of them chosen by the model's one history rule
+  (`onevla.model.processor.history_indices`);
 - "vqa": one VQA row of any dataset: the row frame's images, the question and the answer; no actions.
 With `with_text` a frame also carries its chain of thought (stage 3's L_text).
 
@@ -180,8 +181,8 @@ class TrainData:
             mismatch = geometry_mismatch(reader.episodes)
             if mismatch:
                 raise DataError(f"data root {root}: {mismatch}")
-            self._check_features(reader)
             task_type = _task_type(reader)
+            self._check_features(reader, task_type)
             n = reader.num_episodes
             n_val = 0 if n == 1 else min(n - 1, max(min_val_episodes, round(val_episodes * n)))
             val = sorted(int(e) for e in _rng(seed, _STREAM_VAL, r).choice(n, size=n_val, replace=False))
@@ -205,14 +206,18 @@ class TrainData:
             for split, by_kind in items.items()
         }
 
-    def _check_features(self, reader: DatasetReader) -> None:
-        """The model's cameras, state and action sizes must be in the dataset (checked once, here)."""
+    def _check_features(self, reader: DatasetReader, task_type: str) -> None:
+        """The cameras the model takes for the dataset's task type, and its state and action sizes, must be
+        in the dataset (checked once, here)."""
         cameras = [k[len(S.IMAGE_PREFIX) :] for k in reader.features if k.startswith(S.IMAGE_PREFIX)]
-        missing = [c for c in self.config.cameras if c not in cameras]
+        wanted = self.config.cameras(task_type)
+        missing = [c for c in wanted if c not in cameras]
         if missing:
+            field = "nav_cameras" if task_type == C.TASK_NAVI else "mani_cameras"
             raise DataError(
-                f"data root {reader.root}: no camera(s) {missing}; the model uses cameras "
-                f"{list(self.config.cameras)}, the dataset has {cameras}"
+                f"data root {reader.root}: no camera(s) {missing}; the model's {task_type} samples use "
+                f"{list(wanted)} ({field}), the dataset has {cameras}: train with "
+                f"--{field.replace('_', '-')} naming cameras it has"
             )
         head = self.config.head
         for key, dim in ((S.STATE, head.state_dim), (S.ACTION, head.action_dim)):
@@ -283,7 +288,8 @@ class TrainData:
         row = self._vqa[r][index] if kind == "vqa" else None
         frame_index = row[S.INDEX] if row is not None else index  # global frame index in the dataset
         frame = reader.frame(frame_index, decode_images=False)
-        images = {cam: self._image(r, frame_index, cam, frame) for cam in self.config.cameras}
+        cameras = self.config.cameras(task_type)
+        images = {cam: self._image(r, frame_index, cam, frame) for cam in cameras}
         sample = Sample(
             images=images,
             instruction=frame[S.INSTRUCTION],
@@ -295,7 +301,7 @@ class TrainData:
         else:
             if task_type == C.TASK_NAVI:
                 t = int(frame[S.FRAME_INDEX])
-                first = self.config.cameras[0]
+                first = cameras[0]
                 sample.history = [  # earlier frames of this episode: global index = index - t + h
                     self._image(r, index - t + h, first)
                     for h in history_indices(t, self.config.max_history_frames)
@@ -304,7 +310,7 @@ class TrainData:
             sample.actions, sample.chunk_mask = chunk, mask.astype(np.float32)
             cot = frame.get(S.COT)
             sample.text = cot if with_text and cot else None
-            if frame.get(S.KEYPOINTS) is not None and self.config.cameras[0] == C.KEYPOINT_CAMERA:
+            if frame.get(S.KEYPOINTS) is not None and cameras[0] == C.KEYPOINT_CAMERA:
                 sample.keypoints = np.asarray(frame[S.KEYPOINTS], np.float32)
         if augment_px:
             shifted = {cam: random_shift(img, augment_px, rng) for cam, img in sample.images.items()}

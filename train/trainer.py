@@ -58,8 +58,9 @@ def model_config(config: TrainConfig):
 
     overrides: dict = {"loss": {"noise_draws": config.noise_draws, "state_dropout": config.state_dropout,
                                 "lambda_keypoints": config.lambda_keypoints}}  # fmt: skip
-    if config.cameras:
-        overrides["cameras"] = config.cameras
+    for name in ("mani_cameras", "nav_cameras"):
+        if getattr(config, name):
+            overrides[name] = getattr(config, name)
     if config.image_size:
         overrides["vision"] = {"image_size": config.image_size}
     if config.horizon:
@@ -130,7 +131,10 @@ def _data_difference(saved: list[str], now: list[str], saved_prints: list[str] |
 
 
 def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, fingerprints: list[str]) -> None:
-    saved = state["config"]
+    saved = dict(state["config"])
+    if "cameras" in saved:  # saved before cameras were per task: its one list was manipulation's
+        saved.setdefault("mani_cameras", saved.pop("cameras"))
+        saved.setdefault("nav_cameras", [])
     now = dataclasses.asdict(config)
     ignored = RESUMABLE_CHANGES | PATH_FIELDS
     diffs = [f"{k} {saved.get(k)!r} -> {now[k]!r}" for k in now

@@ -46,7 +46,7 @@ def run(tmp_path_factory):
     write_dataset(root / "mani", [6] * 4, "mani", seed=0)
     config = TrainConfig(
         preset="tiny", data=(str(root / "mani"),), out=str(root / "run"), tasks="mani", steps=2, batch_size=4,
-        image_size=32, cameras=CAMERAS, save_every=0, val_every=0, progress=False, tensorboard=False,
+        image_size=32, mani_cameras=CAMERAS, save_every=0, val_every=0, progress=False, tensorboard=False,
         threads=1, warmup_steps=1, val_episodes=0.25,
     )  # fmt: skip
     train(config)
@@ -98,10 +98,10 @@ def _count_calls(monkeypatch, policy, method: str = "sample_actions") -> list:
 
 
 def _nav_obs(step: int, size: int = 28) -> dict:
-    """A navigation-shaped observation whose images are filled with the step number."""
+    """A navigation observation (its egocentric camera) whose image is filled with the step number."""
     image = np.full((size, size, 3), step, np.uint8)
     return {
-        C.OBS_IMAGES: {cam: image for cam in CAMERAS},
+        C.OBS_IMAGES: {C.CAM_EGO: image},
         C.OBS_INSTRUCTION: "walk to the kitchen and stop by the table",
         C.OBS_STATE: np.zeros(C.STATE_DIM, np.float32),
         C.OBS_TASK: C.TASK_NAVI,

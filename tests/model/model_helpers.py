@@ -68,7 +68,7 @@ def nav_sample(seed: int = 0, history: int = 3) -> Sample:
     actions = np.zeros((HORIZON, ACTION_DIM), np.float32)
     actions[np.arange(HORIZON), rng.integers(0, 4, HORIZON)] = 1.0
     return Sample(
-        images={"third_person": image(100 + seed)},
+        images={"ego": image(100 + seed)},
         instruction="walk past the sofa and stop at the kitchen door",
         state=np.zeros(STATE_DIM, np.float32),
         task="navi",

@@ -145,7 +145,7 @@ def test_the_ema_weights_are_checked_like_the_raw_ones(copy):
         ("head", "mlp_ratio", "4", r"head\.mlp_ratio must be a finite number; got '4'"),
         ("loss", "lambda_text", float("nan"), r"loss\.lambda_text must be a finite number; got nan"),
         ("loss", "supervise_padded_chunk", 1, r"loss\.supervise_padded_chunk must be true or false; got 1"),
-        (None, "cameras", "third_person", r"cameras must be a list of strings; got 'third_person'"),
+        (None, "nav_cameras", "ego", r"nav_cameras must be a list of strings; got 'ego'"),
         (None, "max_history_frames", True, r"max_history_frames must be an int; got True"),
     ],
 )

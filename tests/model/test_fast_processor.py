@@ -27,7 +27,7 @@ COT = "Subtask: grasp the carrot. Next: close the gripper on it."
 
 def _config(tower: str, **overrides):
     vision = {**TOWERS[tower], **overrides.pop("vision", {})}
-    return tiny_config(vision=vision, cameras=CAMERAS, **overrides)
+    return tiny_config(vision=vision, mani_cameras=CAMERAS, **overrides)
 
 
 def _pair(config, qwen=None) -> tuple[OneVLAProcessor, OneVLAProcessor]:
@@ -134,7 +134,7 @@ def test_history_and_current_frames_of_one_size_share_a_group_and_keep_their_ord
 
 @pytest.mark.parametrize("tower", list(TOWERS))
 def test_the_model_loss_is_the_same_on_both_batches(tower):
-    model = tiny_model(0, vision=TOWERS[tower], cameras=CAMERAS).eval()
+    model = tiny_model(0, vision=TOWERS[tower], mani_cameras=CAMERAS).eval()
     samples = _cases(model.config)["mixed"]
     assert model.processor.fast
     reference = OneVLAProcessor(model.config, model.processor.normalizer, fast=False)

@@ -39,13 +39,30 @@ def test_unknown_preset_lists_the_valid_ones():
         ({"vision": {"tower": "resnet"}}, "vision.tower must be one of cnn, qwen_vit"),
         ({"head": {"horizon": 0}}, "horizon"),
         ({"loss": {"noise_draws": 0}}, "loss.noise_draws"),
-        ({"cameras": ()}, "cameras"),
+        ({"mani_cameras": ()}, "mani_cameras must name observation images"),
+        ({"nav_cameras": ("ego", "ego")}, "nav_cameras must name observation images, each once"),
         ({"use_state": False}, "use_state_token"),
     ],
 )
 def test_config_that_does_not_fit_is_a_clear_error(overrides, match):
     with pytest.raises(ConfigError, match=match):
         make_config("tiny", **overrides)
+
+
+def test_cameras_are_chosen_per_task_type():
+    config = make_config("tiny", mani_cameras=("third_person", "wrist"))
+    assert config.cameras("mani") == ("third_person", "wrist") and config.cameras("navi") == ("ego",)
+    with pytest.raises(ConfigError, match="task must be one of navi, mani"):
+        config.cameras("vqa")
+
+
+def test_a_config_of_one_camera_list_reads_it_as_manipulation_cameras():
+    """config.json files written before cameras were per task hold one list, `cameras`."""
+    values = config_to_dict(make_config("tiny"))
+    del values["mani_cameras"], values["nav_cameras"]
+    values["cameras"] = ["wrist"]
+    config = config_from_dict(values)
+    assert config.mani_cameras == ("wrist",) and config.nav_cameras == ("ego",)
 
 
 def test_unknown_config_fields_are_errors_naming_the_valid_ones():
@@ -69,7 +86,8 @@ def test_action_layout_is_the_unified_contract():
     assert layout.mani_dims == tuple(range(C.MANI_SLICE.start, C.MANI_SLICE.stop))
     assert layout.stop_dim == C.NAV_STOP_INDEX and layout.gripper_dim == C.GRIPPER_INDEX
     assert layout.delta_dims == tuple(range(C.MANI_POS_SLICE.start, C.MANI_ROT_SLICE.stop))
-    assert set(config.cameras) <= set(C.CAMERAS)
+    assert set(config.mani_cameras) <= set(C.CAMERAS)
+    assert set(config.nav_cameras) <= set(C.NAV_CAMERAS)
 
 
 def test_presets_are_all_listed_in_one_place():

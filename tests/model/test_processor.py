@@ -89,7 +89,7 @@ def test_history_rule_is_rounded_linspace_over_earlier_frames(t, k, expected):
 
 
 def test_observation_without_a_used_camera_is_a_clear_error():
-    processor = make_processor(tiny_config(cameras=("third_person", "wrist")))
+    processor = make_processor(tiny_config(mani_cameras=("third_person", "wrist")))
     with pytest.raises(ConfigError, match="wrist"):
         processor([mani_sample(0)])
 

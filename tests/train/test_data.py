@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 from tiny_dataset import strip_geometry_version
-from train_helpers import CAMERAS, assert_same_samples, tiny_config, write_dataset
+from train_helpers import assert_same_samples, tiny_config, write_dataset
 
 from onevla.errors import ConfigError, DataError
 from onevla.model import batch as B
@@ -103,8 +103,9 @@ def test_frame_samples_equal_the_readers_frame_and_chunk(data, config):
             reader, frame = data.readers[r], data.readers[r].frame(int(index))
             s = data.sample("train", kind, item, rng, with_text=True)
             assert s.task == kind and s.instruction == frame[S.INSTRUCTION]
-            assert list(s.images) == list(CAMERAS)
-            for cam in CAMERAS:  # augment_px = 0: the stored pixels exactly
+            cameras = config.cameras(kind)
+            assert list(s.images) == list(cameras)
+            for cam in cameras:  # augment_px = 0: the stored pixels exactly
                 np.testing.assert_array_equal(s.images[cam], frame[S.IMAGE_PREFIX + cam])
             np.testing.assert_array_equal(s.state, frame[S.STATE])
             assert s.state.dtype == np.float32
@@ -120,7 +121,7 @@ def test_frame_samples_equal_the_readers_frame_and_chunk(data, config):
             for h, image in zip(expected, s.history, strict=True):
                 earlier = reader.frame(int(index) - t + h)
                 assert earlier[S.EPISODE_INDEX] == frame[S.EPISODE_INDEX] and earlier[S.FRAME_INDEX] == h
-                np.testing.assert_array_equal(image, earlier[S.IMAGE_PREFIX + CAMERAS[0]])
+                np.testing.assert_array_equal(image, earlier[S.IMAGE_PREFIX + cameras[0]])
             assert data.sample("train", kind, item, rng).text is None  # without with_text
     assert rng.bit_generator.state == before  # augment_px = 0 draws nothing
     navi_histories = [
@@ -133,7 +134,7 @@ def test_frame_samples_equal_the_readers_frame_and_chunk(data, config):
     assert None in navi_texts  # frames with an empty chain of thought carry none
 
 
-def test_vqa_samples_carry_the_rows_question_answer_and_frame(data):
+def test_vqa_samples_carry_the_rows_question_answer_and_frame(data, config):
     rng = np.random.default_rng(0)
     for item, (r, row_index) in enumerate(data.items("train", "vqa")):
         reader = data.readers[r]
@@ -142,7 +143,8 @@ def test_vqa_samples_carry_the_rows_question_answer_and_frame(data):
         s = data.sample("train", "vqa", item, rng, with_text=True)
         assert (s.question, s.answer) == (row[S.VQA_QUESTION], row[S.VQA_ANSWER])
         assert s.task == data.task_types[r] and s.instruction == frame[S.INSTRUCTION]
-        for cam in CAMERAS:
+        assert list(s.images) == list(config.cameras(s.task))  # the cameras of the dataset's task type
+        for cam in s.images:
             np.testing.assert_array_equal(s.images[cam], frame[S.IMAGE_PREFIX + cam])
         assert s.actions is None and s.chunk_mask is None and s.history == [] and s.text is None
 
@@ -167,7 +169,7 @@ def test_augmentation_shifts_each_image_by_its_own_offset_within_the_bound(data)
     for kind, item in (("mani", 0), ("mani", 1), ("navi", navi_item), ("vqa", 0)):
         stored = data.sample("train", kind, item, rng)
         shifted = data.sample("train", kind, item, rng, augment_px=4)
-        pairs = [(shifted.images[c], stored.images[c]) for c in CAMERAS]
+        pairs = [(shifted.images[c], stored.images[c]) for c in stored.images]
         pairs += list(zip(shifted.history, stored.history, strict=True))
         for out, src in pairs:
             assert out.shape == src.shape and out.dtype == np.uint8
@@ -197,7 +199,7 @@ def test_keypoints_ride_with_embodied_samples_and_move_with_their_image(tmp_path
         np.testing.assert_allclose(shifted.keypoints.reshape(-1, 2), want, atol=1e-6)
     assert with_keypoints.sample("train", "vqa", 0, rng).keypoints is None  # VQA supervises no keypoints
     assert data.sample("train", "mani", 0, rng).keypoints is None  # a dataset without them
-    wrist_first = tiny_config(cameras=(C.CAM_WRIST, C.CAM_THIRD_PERSON))  # the maps read the first camera
+    wrist_first = tiny_config(mani_cameras=(C.CAM_WRIST, C.CAM_THIRD_PERSON))  # the maps read the first one
     assert (
         TrainData([tmp_path], wrist_first, val_episodes=0.3, seed=0).sample("train", "mani", 0, rng).keypoints
         is None
@@ -313,9 +315,19 @@ def test_a_root_that_is_not_a_dataset_is_an_error_naming_it(tmp_path, config):
 
 
 def test_a_dataset_lacking_a_model_camera_is_an_error_naming_both(roots):
-    config = tiny_config(cameras=(C.CAM_THIRD_PERSON, "top"))
+    config = tiny_config(mani_cameras=(C.CAM_THIRD_PERSON, "top"))
     with pytest.raises(DataError, match=r"'top'.*wrist"):
         TrainData([roots[0]], config)
+
+
+def test_each_dataset_is_checked_against_the_cameras_of_its_task_type(roots):
+    """Manipulation and navigation datasets record different cameras; each is held to its own list."""
+    assert TrainData(list(roots), tiny_config()).task_types == ["mani", "navi"]  # third_person+wrist; ego
+    wrong = tiny_config(nav_cameras=(C.CAM_THIRD_PERSON,))
+    with pytest.raises(DataError, match=r"navi samples use \['third_person'\] \(nav_cameras\), the dataset "
+                       r"has \['ego'\]: train with --nav-cameras"):  # fmt: skip
+        TrainData([roots[1]], wrong)
+    TrainData([roots[0]], wrong)  # the manipulation dataset is not held to the navigation cameras
 
 
 def test_a_dataset_mixing_task_types_is_an_error(tmp_path, config):

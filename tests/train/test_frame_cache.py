@@ -153,7 +153,7 @@ def test_cached_images_are_read_only_and_augmentation_leaves_them_intact(roots, 
     before = {key: image.copy() for key, image in cached.items()}
     assert cached and all(not image.flags.writeable for image in cached.values())
     with pytest.raises(ValueError, match="read-only"):
-        plain[0].images[config.cameras[0]][0, 0, 0] = 1  # unaugmented samples carry the cached arrays
+        plain[0].images[config.mani_cameras[0]][0, 0, 0] = 1  # unaugmented samples carry the cached arrays
 
     for sample in _draw_all(data, augment_px=4, passes=2):
         for image in [*sample.images.values(), *sample.history]:
@@ -168,7 +168,7 @@ def test_cached_images_are_read_only_and_augmentation_leaves_them_intact(roots, 
 def test_the_processor_resize_copies_read_only_images(roots, config):
     """The processor's resize hands torch a writeable copy of a cached image, at its own size or another."""
     data = _data(roots, config, FRAME_CACHE_BYTES)
-    image = data.sample("train", "mani", 0, np.random.default_rng(0)).images[config.cameras[0]]
+    image = data.sample("train", "mani", 0, np.random.default_rng(0)).images[config.mani_cameras[0]]
     assert not image.flags.writeable
     for size in (image.shape[0], config.vision.image_size):
         out = _resize(image, size)

@@ -184,7 +184,7 @@ def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datas
     train(one)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
            "-m", "onevla.tools.cli", "train", "--preset", "tiny", "--data", *datasets, "--out",
-           str(tmp_path / "two"), "--steps", "2", "--batch-size", "4", "--image-size", "32", "--cameras",
+           str(tmp_path / "two"), "--steps", "2", "--batch-size", "4", "--image-size", "32", "--mani-cameras",
            "third_person", "wrist", "--save-every", "1", "--val-every", "0", "--log-every", "1",
            "--val-episodes", "0.25", "--warmup-steps", "1", "--no-progress", "--no-tensorboard",
            "--threads", "1"]  # fmt: skip

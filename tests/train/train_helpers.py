@@ -22,7 +22,7 @@ TEST_HEAD = {"hidden_size": 64, "num_layers": 2, "num_heads": 4}  # small head: 
 
 def tiny_config(**overrides):
     """The tiny preset with both tiny-dataset cameras at 112 px (the 28 px images are resized)."""
-    defaults = {"cameras": CAMERAS, "vision": {"image_size": 112}, "head": TEST_HEAD}
+    defaults = {"mani_cameras": CAMERAS, "vision": {"image_size": 112}, "head": TEST_HEAD}
     return make_config("tiny", **{**defaults, **overrides})
 
 
@@ -31,13 +31,16 @@ def write_dataset(
 ) -> list[list[dict]]:
     """A dataset of episodes of `lengths` frames, all of `task_type`, episode i from seed `seed + i`, with
     VQA rows on every other frame. `empty_cot_every` > 0 blanks the chain of thought of every n-th frame;
-    `keypoints` adds random image keypoints to every frame. Returns the frames written, one list per
-    episode."""
+    `keypoints` adds random image keypoints to every frame. A navigation dataset records the egocentric
+    camera, as the navigation suites do; a manipulation one two cameras. Returns the frames written, one
+    list per episode."""
     spec = dataclasses.replace(TINY_SPEC, keypoint_names=C.KEYPOINT_NAMES) if keypoints else TINY_SPEC
+    if task_type == C.TASK_NAVI:
+        spec = dataclasses.replace(spec, cameras=(C.CAM_EGO,))
     writer = DatasetWriter(root, spec)
     written = []
     for i, length in enumerate(lengths):
-        frames = random_frames(length, seed=seed + i, task_type=task_type)
+        frames = random_frames(length, seed=seed + i, task_type=task_type, spec=spec)
         rng = np.random.default_rng([seed + i, 5])
         for t, frame in enumerate(frames):
             if empty_cot_every and t % empty_cot_every == 0:
@@ -56,7 +59,7 @@ def train_config(datasets, out, **overrides):
 
     base = dict(
         preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, image_size=32,
-        cameras=("third_person", "wrist"), save_every=2, val_every=0, log_every=1, val_episodes=0.25,
+        mani_cameras=("third_person", "wrist"), save_every=2, val_every=0, log_every=1, val_episodes=0.25,
         warmup_steps=1, progress=False, tensorboard=False, threads=1,
     )  # fmt: skip
     return TrainConfig(**{**base, **overrides})
