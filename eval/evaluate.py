@@ -268,7 +268,10 @@ def _evaluate(config: EvalConfig, out: Path) -> dict:
         "code_revision": code_revision(),
         "wall_time_s": round(time.perf_counter() - started, 1),
     }
-    summary = summarize(results, list(config.policy), env_ids, meta, get_suite(config.suite))
+    suite = get_suite(config.suite)
+    if suite.task_type == C.TASK_NAVI:  # one protocol for the suite's envs: they differ only in style
+        meta["nav_rules"] = suite.env_config(env_ids[0], config).rules()
+    summary = summarize(results, list(config.policy), env_ids, meta, suite)
     table = write_summary(out, summary)
     print("\n" + table)
     return summary

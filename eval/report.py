@@ -102,6 +102,23 @@ NAV_COLUMNS = (  # (column, summary key, unit)
     ("nDTW", "ndtw", "%"),
     ("SDTW", "sdtw", "%"),
 )
+STOP_COLUMNS = (  # how episodes ended: what explains a navigation failure
+    ("Early stop", "stopped_early_rate", "%"),
+    ("No stop", "never_stopped_rate", "%"),
+    ("Coll./ep", "collisions", "n"),
+)
+
+
+def stop_behaviour(results: list[dict]) -> dict:
+    """How navigation episodes ended: `stopped_early_rate`, the share whose agent called STOP outside the
+    success radius; `never_stopped_rate`, the share it never did (an early-stop rule forced STOP, the cap
+    ended it, or the episode ended otherwise). None where the results lack the flags (a log written before
+    they were recorded)."""
+    if not results or any(C.INFO_STOPPED not in r or C.INFO_FORCED_STOP not in r for r in results):
+        return {"stopped_early_rate": None, "never_stopped_rate": None}
+    own = [bool(r[C.INFO_STOPPED]) and not r[C.INFO_FORCED_STOP] for r in results]
+    early = sum(stop and not r[C.INFO_SUCCESS] for stop, r in zip(own, results, strict=True))
+    return {"stopped_early_rate": early / len(results), "never_stopped_rate": own.count(False) / len(results)}
 
 
 def _mean(values: list[float]) -> float | None:
@@ -125,6 +142,10 @@ def summarize_task(results: list[dict], suite=None) -> dict:
         # A crashed episode has no value (None); a log written before a metric existed lacks the key.
         out[name] = _mean([float(r[key]) for r in results if r.get(key) is not None])
     out["success_ci95"] = list(wilson_interval(sum(bool(r[C.INFO_SUCCESS]) for r in results), n))
+    if _is_nav(suite):
+        oracle = sum(bool(r[C.INFO_ORACLE_SUCCESS]) for r in results)
+        out["oracle_success_ci95"] = list(wilson_interval(oracle, n))
+        out.update(stop_behaviour(results))
     out["mean_steps"] = sum(r["steps"] for r in results) / n if n else 0.0
     reasons: dict[str, int] = {}
     for r in results:
@@ -139,6 +160,7 @@ def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta
     """The summary JSON: per policy, per task, and the average over tasks."""
     by_policy = {}
     rates, means = (NAV_RATE_KEYS, NAV_MEAN_KEYS) if _is_nav(suite) else (RATE_KEYS, MEAN_KEYS)
+    means = [*means.values(), *(("stopped_early_rate", "never_stopped_rate") if _is_nav(suite) else ())]
     for policy in policies:
         tasks = {}
         for env_id in env_ids:
@@ -146,7 +168,7 @@ def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta
             tasks[env_id] = summarize_task(sorted(rs, key=lambda r: r["seed"]), suite)
         average = {name: _mean([t[name] for t in tasks.values()]) for name in rates.values()}
         average.update({name: _mean([t[name] for t in tasks.values() if t[name] is not None])
-                        for name in means.values()})  # fmt: skip
+                        for name in means})  # fmt: skip
         by_policy[policy] = {"tasks": tasks, "average": average}
     extra = {"task_type": suite.task_type} if suite is not None else {}
     return {"tasks": by_policy[policies[0]]["tasks"], "policies": by_policy, **meta, **extra}
@@ -170,22 +192,57 @@ def _scope(summary: dict, env_ids: list[str]) -> str:
     return f"{scope}, protocol {protocol}" + (f": {', '.join(rules)}" if rules else "")
 
 
+def nav_rules_text(rules: dict | None) -> str:
+    """The navigation protocol in words beside the cap: "TURN 15 deg, FORWARD 0.25 m, success radius 1 m, no
+    early stop" (empty for a summary written before the rules were recorded)."""
+    if not rules:
+        return ""
+    stops = []
+    if rules["force_stop_after"] is not None:
+        stops.append(f"STOP forced after {rules['force_stop_after']} steps")
+    if rules["stop_after_no_progress"] is not None:
+        stops.append(f"STOP forced after {rules['stop_after_no_progress']} steps without progress")
+    if rules["relative_cap"] is not None:
+        stops.append(f"cap {rules['relative_cap']:g} x the reference path")
+    return (f"TURN {rules['turn_deg']:g} deg, FORWARD {rules['forward_m']:g} m, success radius "
+            f"{rules['success_radius_m']:g} m, "
+            + (", ".join(stops) if stops else "no early stop"))  # fmt: skip
+
+
+def _nav_cell(t: dict, key: str, unit: str) -> str:
+    value = t.get(key)
+    if value is None:
+        return "-"
+    if unit == "m":
+        return f"{value:.2f}"
+    if unit == "n":
+        return f"{value:.1f}"
+    cell = f"{100 * value:.1f}"
+    interval = {"success_rate": "success_ci95", "oracle_success_rate": "oracle_success_ci95"}.get(key)
+    if interval and t.get(interval):
+        lo, hi = t[interval]
+        cell += f" [{100 * lo:.0f}-{100 * hi:.0f}]"
+    return cell
+
+
 def nav_markdown_table(summary: dict) -> str:
-    """Navigation as in the paper's Table 1 (R2R-CE / RxR-CE columns): a row per policy and env."""
+    """Navigation as in the paper's Table 1 (R2R-CE / RxR-CE columns), with how the episodes ended: a row
+    per policy and env, under the protocol it was measured with."""
     env_ids = list(next(iter(summary["policies"].values()))["tasks"])
-    rows = [f"**Navigation** ({_scope(summary, env_ids)})", "",
-            "| Policy | Env | " + " | ".join(c for c, _, _ in NAV_COLUMNS) + " | n |",
-            "|---|---|" + "---|" * (len(NAV_COLUMNS) + 1)]  # fmt: skip
+    columns = NAV_COLUMNS + STOP_COLUMNS
+    rules = nav_rules_text(summary.get("nav_rules"))
+    rows = [f"**Navigation** ({_scope(summary, env_ids)}{'; ' + rules if rules else ''})", "",
+            "| Policy | Env | " + " | ".join(c for c, _, _ in columns) + " | n |",
+            "|---|---|" + "---|" * (len(columns) + 1)]  # fmt: skip
     for name, p in summary["policies"].items():
         for env_id, t in p["tasks"].items():
-            cells = [
-                "-" if t[key] is None else f"{t[key]:.2f}" if unit == "m" else f"{100 * t[key]:.1f}"
-                for _, key, unit in NAV_COLUMNS
-            ]
+            cells = [_nav_cell(t, key, unit) for _, key, unit in columns]
             rows.append(f"| {name} | {task_name(env_id)} | " + " | ".join(cells) + f" | {t['episodes']} |")
     note = (
         "TL (trajectory length) and NE (navigation error, geodesic) in metres; OSR, SR, SPL, nDTW, SDTW "
-        "in %, VLN-CE's definitions (sim/nav/metrics.py), success radius as configured in the env."
+        "in %, VLN-CE's definitions (sim/nav/metrics.py); brackets: 95 % Wilson interval. Early stop: the "
+        "agent called STOP outside the success radius; no stop: it never called STOP (the cap or an "
+        "early-stop rule ended the episode); Coll./ep: collisions per episode."
     )
     return "\n".join(rows) + "\n\n" + note + "\n"
 

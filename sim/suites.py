@@ -125,7 +125,7 @@ def _nav_suite(name: str) -> Suite:
         max_steps=C.NAV_MAX_STEPS,
         protocols=(C.PROTOCOL_VLN_CE,),
         geometry_version=C.NAV_GEOMETRY_VERSION,
-        result_flags=(C.INFO_SUCCESS, C.INFO_ORACLE_SUCCESS),
+        result_flags=(C.INFO_SUCCESS, C.INFO_ORACLE_SUCCESS, C.INFO_STOPPED, C.INFO_FORCED_STOP),
         result_values=(
             C.INFO_DISTANCE_TO_GOAL,
             C.INFO_PATH_LENGTH,

@@ -89,6 +89,19 @@ class NavEnvConfig:
         if self.render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array'; got {self.render_mode!r}")
 
+    def rules(self) -> dict:
+        """The evaluation protocol these settings make, JSON-able (printed beside every navigation table):
+        the commands' step sizes, the success radius, the cap and the early-stop rules."""
+        return {
+            "turn_deg": float(self.turn_deg),
+            "forward_m": CommandConfig(turn_deg=float(self.turn_deg)).forward,
+            "success_radius_m": self.success_radius,
+            "max_steps": self.max_steps,
+            "force_stop_after": self.force_stop_after,
+            "stop_after_no_progress": self.stop_after_no_progress,
+            "relative_cap": self.relative_cap,
+        }
+
 
 @dataclass
 class NavTask:
