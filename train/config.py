@@ -181,15 +181,25 @@ def stages(config: TrainConfig, lambda_text: float = 0.1, lambda_vlm: float = 0.
     mix1 = Mix(mani=embodied * (1 - first_nav), navi=embodied * first_nav, vqa=config.vqa_share)
     mix2 = Mix(mani=embodied * (1 - nav), navi=embodied * nav, vqa=config.vqa_share)
     if config.single_stage:
-        return [Stage("single", total, mix2, config.cot_prob, lambda_text, lambda_vlm)]
+        return [Stage(_stage_name("single", mix2, config.cot_prob), total, mix2, config.cot_prob, lambda_text,
+                      lambda_vlm)]  # fmt: skip
     shares = [f / sum(config.stage_fractions) for f in config.stage_fractions]
     steps = [round(total * s) for s in shares[:2]]
     steps.append(total - sum(steps))
     return [
-        Stage("1-mani+vqa", steps[0], mix1, 0.0, 0.0, lambda_vlm),
-        Stage("2-+navi", steps[1], mix2, 0.0, 0.0, lambda_vlm),
-        Stage("3-+cot", steps[2], mix2, config.cot_prob, lambda_text, lambda_vlm),
+        Stage(_stage_name("1", mix1, 0.0), steps[0], mix1, 0.0, 0.0, lambda_vlm),
+        Stage(_stage_name("2", mix2, 0.0), steps[1], mix2, 0.0, 0.0, lambda_vlm),
+        Stage(
+            _stage_name("3", mix2, config.cot_prob), steps[2], mix2, config.cot_prob, lambda_text, lambda_vlm
+        ),
     ]
+
+
+def _stage_name(prefix: str, mix: Mix, cot_prob: float) -> str:
+    """What a stage trains, as logs and the progress bar name it: "1-mani+vqa", "2-mani+navi+vqa",
+    "3-mani+navi+vqa+cot" (the kinds of its mix, then chain-of-thought when it rides along)."""
+    kinds = [kind for kind, weight in mix.weights().items() if weight > 0]
+    return f"{prefix}-" + "+".join(kinds + (["cot"] if cot_prob > 0 else []))
 
 
 def stage_at(plan: list[Stage], step: int) -> tuple[int, Stage]:

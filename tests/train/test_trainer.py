@@ -109,6 +109,17 @@ def test_single_stage_and_single_task_ablations(datasets):
     assert both[1].mix.navi / (both[1].mix.navi + both[1].mix.mani) == pytest.approx(0.6)  # 6:4
 
 
+def test_stage_names_say_what_each_stage_trains(datasets):
+    base = train_config(datasets, "unused", steps=10)
+    names = {tasks: [s.name for s in stages(dataclasses.replace(base, tasks=tasks).resolved())]
+             for tasks in ("both", "navi", "mani")}  # fmt: skip
+    assert names["both"] == ["1-mani+vqa", "2-mani+navi+vqa", "3-mani+navi+vqa+cot"]
+    assert names["navi"] == ["1-navi+vqa", "2-navi+vqa", "3-navi+vqa+cot"]
+    assert names["mani"] == ["1-mani+vqa", "2-mani+vqa", "3-mani+vqa+cot"]
+    single = stages(dataclasses.replace(base, single_stage=True, vqa_share=0.0).resolved())
+    assert [s.name for s in single] == ["single-mani+navi+cot"]
+
+
 @pytest.mark.parametrize("tower", ["cnn", "qwen_vit"])
 def test_learning_rate_groups_hold_the_configured_rates(tower):
     from onevla.model.config import make_config
