@@ -33,10 +33,12 @@ from onevla.train.checkpoint import (
     CHECKPOINTS,
     EMA_FILE,
     TRAIN_STATE,
+    TRAINED,
     last_checkpoint,
     read_train_state,
     step_dir_name,
 )
+from onevla.train.data import RECORDED_SETTINGS
 
 WEIGHTS = ("ema", "raw")
 _STEP_DIR = re.compile(r"step-\d+")
@@ -193,6 +195,8 @@ class CheckpointPolicy:
                 )
         torch.set_num_threads(config.threads)
         self._checkpoint = describe_checkpoint(self.model_dir)
+        has_state = (self.model_dir / TRAIN_STATE).is_file()
+        self._trained = (read_train_state(self.model_dir).get(TRAINED) if has_state else None) or {}
         with (self.model_dir / self.weights).open("rb") as f:  # hashing 7 GB (the paper preset) takes ~10 s
             self._weights_digest = hashlib.file_digest(f, "sha256").hexdigest()[:16]
         self.model = OneVLA.from_pretrained(self.model_dir, config.device, weights=self.weights).eval()
@@ -277,6 +281,31 @@ class CheckpointPolicy:
             history=history,
         )
         return sample.blanked() if self.config.blind else sample
+
+    def mismatch_warnings(self, task_type: str, env_config) -> list[str]:
+        """Why this checkpoint's numbers on envs of `task_type` built with `env_config` (an env's config
+        dataclass) may not mean what they seem: it never trained that task, or its data of that task was
+        recorded with other env settings (image size, turn angle). From the record its training saved in
+        train_state.json; none for a checkpoint without one."""
+        tasks = self._trained.get("tasks")
+        if tasks is None:
+            return []
+        where = f"checkpoint {self.model_dir}"
+        if task_type not in tasks:
+            return [f"{where} never trained {task_type} (it trained {', '.join(tasks) or 'nothing'}, by its "
+                    f"{TRAIN_STATE}): its numbers here are those of an untrained task"]  # fmt: skip
+        out = []
+        for dataset in self._trained.get("datasets", []):
+            if dataset.get("task_type") != task_type:
+                continue
+            for name in RECORDED_SETTINGS:
+                recorded, now = dataset.get(name), getattr(env_config, name, None)
+                if recorded and now is not None and now not in recorded:
+                    suites = ", ".join(dataset.get("suites", [])) or "?"
+                    values = ", ".join(map(str, recorded))
+                    out.append(f"{where} trained on {task_type} data ({suites}) recorded with {name} "
+                               f"{values}; this evaluation's envs have {name} {now}")  # fmt: skip
+        return out
 
     # --- records ------------------------------------------------------------------------------------------
     def info(self) -> dict:

@@ -8,6 +8,7 @@ bounds (the floor). `checkpoint:SPEC` is a trained OneVLA (`eval.checkpoint_poli
 
 import dataclasses
 import json
+import warnings
 from typing import Protocol
 
 import numpy as np
@@ -130,11 +131,16 @@ def load_policies(names, policy_config, env_id: str, env_kwargs: dict, seed: int
     import onevla.sim.registration  # noqa: F401 (registers the env ids)
 
     policies: dict[str, Policy] = {}
+    task_type = suite_of(env_id).task_type
     env = gym.make(env_id, **env_kwargs)
     try:
         for name in names:
             try:
                 policy = policies[name] = make_policy(name, policy_config)
+                for message in getattr(policy, "mismatch_warnings", lambda *_: [])(
+                    task_type, env.unwrapped.config
+                ):
+                    warnings.warn(message, stacklevel=2)
                 obs, _ = env.reset(seed=seed)
                 policy.reset(env.unwrapped, seed)
                 action = np.asarray(policy.act(obs))

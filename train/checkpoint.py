@@ -30,6 +30,10 @@ TMP_PREFIX = ".tmp-"
 EMA_FILE = "ema.safetensors"
 TRAINER_STATE = "trainer_state.pt"
 TRAIN_STATE = "train_state.json"
+# train_state.json's record of what the checkpoint learned from (`trainer.trained_record`); checkpoints saved
+# before it existed lack it, so it is read where present, never required
+TRAINED = "trained"
+TRAIN_SECONDS = "train_s"  # train_state.json and metrics rows: wall seconds in the training loop so far
 
 
 STEP_DIR = re.compile(r"step-(\d+)")

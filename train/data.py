@@ -361,6 +361,7 @@ class TrainData:
                     "episodes": {"train": reader.num_episodes - n_val, "val": n_val},
                     "val_episodes": list(self.val_episodes[r]),
                     "items": counts,
+                    **recorded_with(reader),
                 }
             )
         return {
@@ -368,6 +369,23 @@ class TrainData:
             "datasets": datasets,
             "items": {s: self.sizes(s) for s in SPLITS},
         }
+
+
+RECORDED_SETTINGS = ("image_size", "turn_deg")  # env settings a policy is tied to, as recorded per episode
+
+
+def recorded_with(reader: DatasetReader) -> dict:
+    """What a dataset was recorded with, from its episodes' scene records: its suite(s) and the distinct
+    values of the env settings in RECORDED_SETTINGS (sorted; a setting its env does not have is left out),
+    e.g. {"suites": ["r2r"], "image_size": [112], "turn_deg": [15.0]}."""
+    suites, settings = set(), {name: set() for name in RECORDED_SETTINGS}
+    for episode in reader.episodes:
+        suites.add(episode.get(S.EP_SUITE))
+        env_config = (episode.get(S.EP_SCENE) or {}).get("config") or {}
+        for name in RECORDED_SETTINGS:
+            if env_config.get(name) is not None:
+                settings[name].add(env_config[name])
+    return {"suites": sorted(s for s in suites if s), **{k: sorted(v) for k, v in settings.items() if v}}
 
 
 def _pairs(root_index: int, values: np.ndarray) -> np.ndarray:

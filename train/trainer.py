@@ -34,7 +34,15 @@ from onevla.errors import CheckpointError, ConfigError
 from onevla.sim.data import schema as S
 from onevla.train import checkpoint as ckpt
 from onevla.train.config import TrainConfig, stage_at, stages
-from onevla.train.data import OrderState, TrainData, draw_kinds, global_batch, shard, shard_range
+from onevla.train.data import (
+    RECORDED_SETTINGS,
+    OrderState,
+    TrainData,
+    draw_kinds,
+    global_batch,
+    shard,
+    shard_range,
+)
 from onevla.train.optim import EMA, GROUPS, make_optimizer, warmup_cosine
 from onevla.train.validation import validate
 
@@ -50,6 +58,18 @@ TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/keypoints", "loss
 RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device", "out", "frame_cache_mb",
                      "fast_processor"}  # fmt: skip
 PATH_FIELDS = {"data", "backbone_path"}
+
+
+def trained_record(plan: list, described: dict) -> dict:
+    """What a checkpoint learned from, saved in its train_state.json so a checkpoint copied out of its run
+    still tells it (eval warns on a mismatch): the embodied tasks its stages trained ("mani", "navi"), and
+    per dataset its task type, suite(s) and the env settings it was recorded with (`TrainData.describe`)."""
+    tasks = {kind for stage in plan for kind, w in stage.mix.weights().items() if w > 0 and kind != "vqa"}
+    keys = ("task_type", "suites", *RECORDED_SETTINGS)
+    return {
+        "tasks": sorted(tasks),
+        "datasets": [{k: d[k] for k in keys if k in d} for d in described["datasets"]],
+    }
 
 
 def model_config(config: TrainConfig):
@@ -194,6 +214,8 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
     for stage in plan:  # a stage that asks for a kind the data lacks fails now, not hours in
         draw_kinds(config.seed, 0, 1, stage.mix, available)
     fingerprints = [dataset_fingerprint(root) for root in config.data]
+    described = data.describe()
+    trained = trained_record(plan, described)
     last = ckpt.resume_checkpoint(run) if config.resume else None
     if config.resume and last is None:
         raise ConfigError(f"--resume: {run} has no complete checkpoint to resume from")
@@ -241,19 +263,25 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
     if dist.main:
         ckpt.remove_partial(run)
         (run / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=1))
-        (run / DATA_FILE).write_text(json.dumps(data.describe(), indent=1))
+        (run / DATA_FILE).write_text(json.dumps(described, indent=1))
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" and config.bf16
                 else nullcontext())  # fmt: skip
     end = config.steps if until_step is None else min(config.steps, until_step)
     bar = _progress(config, start, dist.main)
     summary: dict = {"run": str(run), "step": start}
+    clock, before_s = time.perf_counter(), float(state.get(ckpt.TRAIN_SECONDS, 0.0)) if state else 0.0
+
+    def train_s() -> float:
+        """Wall seconds in the training loop so far, over every resume (logged; learning curves read it)."""
+        return round(before_s + time.perf_counter() - clock, 1)
 
     def save(step: int) -> None:
         if not dist.main:
             return
         train_state = {"step": step, "order": order.state_dict(), "world_size": dist.world,
                        "batch_size": config.batch_size, "config": dataclasses.asdict(config),
-                       "data_fingerprints": fingerprints}  # fmt: skip
+                       "data_fingerprints": fingerprints, ckpt.TRAINED: trained,
+                       ckpt.TRAIN_SECONDS: train_s()}  # fmt: skip
         ckpt.save_checkpoint(run, step, model, ema, optimizer, schedule, train_state)
 
     # --- the loop --------------------------------------------------------------------------------------
@@ -297,7 +325,7 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
         if log is not None and (done % config.log_every == 0 or done == config.steps):
             lrs = {f"lr/{g['name']}": g["lr"] for g in optimizer.param_groups}
             log.write({"step": done, "stage": stage.name, "stage_index": stage_index, **values, **lrs,
-                       "samples_per_s": rate})  # fmt: skip
+                       "samples_per_s": rate, ckpt.TRAIN_SECONDS: train_s()})  # fmt: skip
         val_due = config.val_every and done % config.val_every == 0
         if dist.main and (val_due or done == config.steps):
             val = validate(ema.model if ema is not None else model, data, config.batch_size,

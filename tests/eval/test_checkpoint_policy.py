@@ -21,6 +21,7 @@ from onevla.eval.checkpoint_policy import (
     postprocess,
     resolve_checkpoint,
 )
+from onevla.eval.evaluate import EvalConfig, evaluate
 from onevla.eval.policies import is_valid_policy, make_policy
 from onevla.eval.rollout import run_episode
 from onevla.model import batch as B
@@ -280,6 +281,26 @@ def test_postprocess_keeps_non_finite_values_and_clips_finite_ones():
     assert postprocess(raw, C.TASK_MANI, PolicyConfig(binarize_gripper=False))[C.GRIPPER_INDEX] == np.float32(
         -0.2
     )
+
+
+# --- what the checkpoint trained ----------------------------------------------------------------------------
+def test_a_task_the_checkpoint_never_trained_or_other_recorded_settings_are_named(policy):
+    from onevla.sim.bridge_env import BridgeEnvConfig
+    from onevla.sim.nav.nav_env import NavEnvConfig
+
+    assert policy.mismatch_warnings(C.TASK_MANI, BridgeEnvConfig(image_size=28)) == []  # as recorded
+    (never,) = policy.mismatch_warnings(C.TASK_NAVI, NavEnvConfig())
+    assert "never trained navi (it trained mani, by its train_state.json)" in never
+    (size,) = policy.mismatch_warnings(C.TASK_MANI, BridgeEnvConfig(image_size=56))
+    assert "recorded with image_size 28; this evaluation's envs have image_size 56" in size
+
+
+def test_evaluating_a_manipulation_checkpoint_on_navigation_warns_and_runs(run, tmp_path):
+    config = EvalConfig(policy=(f"checkpoint:{run[0]}",), suite="r2r", episodes=1, max_steps=2, image_size=56,
+                        out=str(tmp_path))  # fmt: skip
+    with pytest.warns(UserWarning, match="never trained navi"):
+        summary = evaluate(config)
+    assert summary["policies"][f"checkpoint:{run[0]}"]["tasks"]["OneVLA/Nav-R2R-v0"]["episodes"] == 1
 
 
 # --- blind and navigation ---------------------------------------------------------------------------------

@@ -97,6 +97,13 @@ def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
     assert not seen("loss/action/navi", 0) and seen("loss/action/navi", 1) and seen("loss/action/navi", 2)
     assert not seen("loss/text", 0) and not seen("loss/text", 1) and seen("loss/text", 2)  # CoT in stage 3
     assert all(seen("loss/vlm", i) for i in range(3)) and seen("loss/action/mani", 0)  # VQA throughout
+    # every checkpoint records what it learned from, so eval can warn when it is asked for another task
+    state = json.loads((ckpt.last_checkpoint(tmp_path / "run") / ckpt.TRAIN_STATE).read_text())
+    assert state[ckpt.TRAINED] == {
+        "tasks": ["mani", "navi"],
+        "datasets": [{"task_type": "mani", "suites": ["bridge"], "image_size": [28]},
+                     {"task_type": "navi", "suites": ["r2r"], "image_size": [28]}],
+    }  # fmt: skip
 
 
 def test_single_stage_and_single_task_ablations(datasets):

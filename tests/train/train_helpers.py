@@ -31,12 +31,12 @@ def write_dataset(
 ) -> list[list[dict]]:
     """A dataset of episodes of `lengths` frames, all of `task_type`, episode i from seed `seed + i`, with
     VQA rows on every other frame. `empty_cot_every` > 0 blanks the chain of thought of every n-th frame;
-    `keypoints` adds random image keypoints to every frame. A navigation dataset records the egocentric
-    camera, as the navigation suites do; a manipulation one two cameras. Returns the frames written, one
-    list per episode."""
+    `keypoints` adds random image keypoints to every frame. A navigation dataset is r2r's and records the
+    egocentric camera, as the navigation suites do; a manipulation one is Bridge's, with two cameras.
+    Returns the frames written, one list per episode."""
     spec = dataclasses.replace(TINY_SPEC, keypoint_names=C.KEYPOINT_NAMES) if keypoints else TINY_SPEC
     if task_type == C.TASK_NAVI:
-        spec = dataclasses.replace(spec, cameras=(C.CAM_EGO,))
+        spec = dataclasses.replace(spec, suite="r2r", robot="diffdrive", cameras=(C.CAM_EGO,))
     writer = DatasetWriter(root, spec)
     written = []
     for i, length in enumerate(lengths):
@@ -47,7 +47,7 @@ def write_dataset(
                 frame[S.COT] = ""
             if keypoints:
                 frame[S.KEYPOINTS] = rng.uniform(-0.8, 0.8, C.KEYPOINT_DIM).astype(np.float32)
-        writer.write_episode(encode_episode(spec, frames), episode_meta(seed + i), vqa_rows(length))
+        writer.write_episode(encode_episode(spec, frames), episode_meta(seed + i, spec.suite), vqa_rows(length))
         written.append(frames)
     return written
 
