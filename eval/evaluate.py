@@ -11,6 +11,7 @@ from pathlib import Path
 from onevla import outdir
 from onevla.errors import ConfigError, EvalError
 from onevla.eval.checkpoint_policy import PolicyConfig
+from onevla.eval.curve import expand_checkpoints, write_curve
 from onevla.eval.parallel import Item, Setup, run_items
 from onevla.eval.policies import CHECKPOINT_FORMS, POLICIES, is_valid_policy, load_policies, policy_identity
 from onevla.eval.report import EpisodeLog, summarize, write_summary
@@ -55,6 +56,7 @@ class EvalConfig:
     out: str = "runs/eval"  # output directory (episodes.jsonl, summary.json, table.md, config.json)
 
     def __post_init__(self):
+        object.__setattr__(self, "policy", expand_checkpoints(tuple(self.policy)))  # RUN/step-*: each saved
         valid = ", ".join((*POLICIES, *CHECKPOINT_FORMS))
         if not self.policy:
             raise ConfigError(f"policy needs at least one of {valid}")
@@ -274,4 +276,7 @@ def _evaluate(config: EvalConfig, out: Path) -> dict:
     summary = summarize(results, list(config.policy), env_ids, meta, suite)
     table = write_summary(out, summary)
     print("\n" + table)
+    curve = write_curve(summary, out)
+    if curve is not None:
+        print(f"learning curve: {curve}")
     return summary

@@ -1,0 +1,113 @@
+"""Learning curves: closed-loop results of a run's saved checkpoints against training step and minutes.
+
+`onevla eval --policy checkpoint:RUN/step-*` expands to every complete checkpoint of the run, in step order
+(`expand_checkpoints`), and evaluates each as its own policy in one eval directory. When it holds two or
+more checkpoints of one run, `write_curve` draws `curve.png` there: success (Bridge: the average over
+tasks; navigation: SR and OSR) with its 95 % Wilson interval (over the pooled episodes of every task)
+against the checkpoint's optimiser step and, where the checkpoint records it (`train_s` in its
+train_state.json), against its training minutes.
+"""
+
+import json
+from pathlib import Path
+
+from onevla.errors import ConfigError
+from onevla.eval.report import wilson_interval
+from onevla.sim import contracts as C
+from onevla.train.checkpoint import CHECKPOINTS, STEP_DIR, TRAIN_SECONDS, TRAIN_STATE
+
+CURVE_FILE = "curve.png"
+STEP_GLOB = "step-*"  # checkpoint:RUN/step-*: every saved checkpoint of RUN
+
+
+def expand_checkpoints(names: tuple[str, ...]) -> tuple[str, ...]:
+    """`names` with each "checkpoint:RUN/step-*" (or "blind:RUN/step-*") replaced by one name per complete
+    checkpoint of RUN, in step order; a run with none is a ConfigError."""
+    out: list[str] = []
+    for name in names:
+        kind, sep, spec = name.partition(":")
+        if not (sep and Path(spec).name == STEP_GLOB):
+            out.append(name)
+            continue
+        run = Path(spec).parent
+        steps = sorted(
+            int(m.group(1))
+            for p in (run / CHECKPOINTS).glob(STEP_GLOB)
+            if (m := STEP_DIR.fullmatch(p.name)) and (p / "config.json").is_file()
+        )
+        if not steps:
+            raise ConfigError(f"{name}: run {run} has no saved checkpoints ({run / CHECKPOINTS}/step-*)")
+        out += [f"{kind}:{run}/{step}" for step in steps]
+    return tuple(out)
+
+
+def _points(summary: dict) -> dict[str, list[dict]]:
+    """Per run: one point per evaluated checkpoint of it (step, training minutes, the rates with intervals),
+    in step order."""
+    nav = summary.get("task_type") == C.TASK_NAVI
+    rates = (
+        (("success_rate", C.INFO_SUCCESS), ("oracle_success_rate", C.INFO_ORACLE_SUCCESS))
+        if nav
+        else (("success_rate", C.INFO_SUCCESS),)
+    )
+    runs: dict[str, list[dict]] = {}
+    for name, identity in summary.get("checkpoints", {}).items():
+        if not name.startswith("checkpoint:") or identity.get("step") is None:
+            continue
+        model_dir = Path(identity["checkpoint"])
+        state_path = model_dir / TRAIN_STATE
+        state = json.loads(state_path.read_text()) if state_path.is_file() else {}
+        tasks = summary["policies"][name]["tasks"].values()
+        seconds = state.get(TRAIN_SECONDS)  # None for a checkpoint saved before it was recorded
+        point = {"step": identity["step"], "minutes": seconds / 60 if seconds is not None else None}
+        for key, _ in rates:
+            n = sum(t["episodes"] for t in tasks)
+            k = round(sum(t[key] * t["episodes"] for t in tasks))
+            point[key] = (k / n if n else 0.0, *wilson_interval(k, n))
+        runs.setdefault(str(model_dir.parent.parent), []).append(point)
+    return {run: sorted(points, key=lambda p: p["step"]) for run, points in runs.items()}
+
+
+def write_curve(summary: dict, out_dir: Path) -> Path | None:
+    """Draw `out_dir/curve.png` when the summary holds two or more checkpoints of one run; its path, or None
+    when there is no curve to draw."""
+    runs = {run: points for run, points in _points(summary).items() if len(points) >= 2}
+    if not runs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    nav = summary.get("task_type") == C.TASK_NAVI
+    keys = (("success_rate", "SR"), ("oracle_success_rate", "OSR")) if nav else (("success_rate", "success"),)
+    timed = all(p["minutes"] is not None for points in runs.values() for p in points)
+    axes_x = [("step", "optimiser step")] + ([("minutes", "training minutes")] if timed else [])
+    fig, axes = plt.subplots(1, len(axes_x), figsize=(5.5 * len(axes_x), 4), squeeze=False)
+    for ax, (x_key, x_label) in zip(axes[0], axes_x, strict=True):
+        for run, points in runs.items():
+            xs = [p[x_key] for p in points]
+            for key, label in keys:
+                ys = [100 * p[key][0] for p in points]
+                lo = [100 * p[key][1] for p in points]
+                hi = [100 * p[key][2] for p in points]
+                line = ax.plot(
+                    xs, ys, marker="o", label=f"{Path(run).name} {label}" if len(runs) > 1 else label
+                )
+                ax.fill_between(xs, lo, hi, alpha=0.2, color=line[0].get_color())
+        ax.set_xlabel(x_label)
+        ax.set_ylabel("%")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    split = summary.get("split", "")
+    fig.suptitle(
+        f"{summary.get('suite', '')} {split}: closed-loop success of the saved checkpoints (95 % CI)"
+    )
+    fig.tight_layout()
+    path = out_dir / CURVE_FILE
+    tmp = out_dir / f".{CURVE_FILE}.tmp.png"
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
