@@ -21,6 +21,7 @@ MARKERS = {
     "dataset": "meta/info.json",
     "eval directory": "episodes.jsonl",
     "training run": "train_config.json",
+    "ablation directory": "ablation.json",
 }
 LOCK_FILE = ".lock"
 
