@@ -57,6 +57,12 @@ class GenerateConfig:
     frames_after_done: int = 2  # frames kept once the expert is done (its terminal, zero-delta labels)
     vqa_per_frame: int = 1  # VQA items drawn per recorded frame (0: none)
     progress: bool = True  # show a progress bar (episodes/s and ETA) on stderr
+    # DAgger (Ross et al. 2011): a trained policy (checkpoint:RUN) drives each step with probability
+    # 1 - beta, the expert otherwise; the expert's label is recorded at every visited state, and episodes
+    # are kept whatever their outcome. Recorded by onevla.eval.dagger (the policy needs torch; sim/ does
+    # not load it). Empty: the expert alone, as always.
+    policy: str = ""
+    beta: float = 0.0  # with `policy`: probability the expert's action is executed at a step
 
     def __post_init__(self):
         suite = get_suite(self.suite)
@@ -73,6 +79,10 @@ class GenerateConfig:
         self.env_kwargs()  # split, image_size, max_steps, ...: the env's own checks
         if not 0 <= self.p_random < 1:
             raise ConfigError(f"p_random must be in [0, 1); got {self.p_random}")
+        if not 0 <= self.beta <= 1:
+            raise ConfigError(
+                f"beta must be a probability in [0, 1] (the expert's share of steps); got {self.beta}"
+            )
         for name in ("noise_pos", "noise_rot", "frames_after_done", "vqa_per_frame"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
@@ -119,8 +129,13 @@ def dataset_spec(config: GenerateConfig) -> S.DatasetSpec:
 _ENVS: dict[tuple, object] = {}  # per process: (env id, env kwargs) -> env, built once
 
 
-def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, seed: int) -> dict:
-    """Record one expert episode. Returns {"ok", "episode" (EncodedEpisode), "meta", "vqa", "reason"}."""
+def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, seed: int, driver=None) -> dict:
+    """Record one expert episode. Returns {"ok", "episode" (EncodedEpisode), "meta", "vqa", "reason"}.
+
+    `driver` (DAgger): an object with `reset(env, seed)` and `act(obs, expert_step) -> (action, driven)`,
+    called at every step, whose action is executed instead of the expert's; `driven` says whether its own
+    policy chose it. The frames keep the expert's labels; the episode is kept whatever its outcome, and its
+    metrics record the round (`policy`, `beta`) and the share of steps the policy drove (`policy_share`)."""
     import gymnasium as gym
 
     import onevla.sim.registration  # noqa: F401
@@ -137,17 +152,23 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     expert = suite.make_expert(base, config.noise_pos, config.noise_rot, p_random=config.p_random)
     expert.reset(seed)
     rng = np.random.default_rng([seed, 31337])
+    if driver is not None:
+        driver.reset(base, seed)
     frames, vqa = [], []
-    after_done = 0
+    after_done = driven = 0
     terminated = truncated = False
     while not (terminated or truncated) and after_done <= config.frames_after_done:
         step = expert.act(obs)
+        executed = step.action
+        if driver is not None:
+            executed, by_policy = driver.act(obs, step)
+            driven += by_policy
         frame = {S.IMAGE_PREFIX + cam: image for cam, image in obs[C.OBS_IMAGES].items()}
         frame.update({
             S.STATE: obs[C.OBS_STATE],
             S.SIM_STATE: base.physics_state(),
             S.ACTION: step.label,
-            S.ACTION_EXECUTED: step.action,
+            S.ACTION_EXECUTED: executed,
             S.ACTION_NATIVE: suite.native_action(step),
             S.TASK_TYPE: obs[C.OBS_TASK],
             S.COT: step.cot,
@@ -161,8 +182,8 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
                 for item in items]  # fmt: skip
         frames.append(frame)
         after_done += step.phase == "done"
-        obs, _, terminated, truncated, info = env.step(step.action)
-    if not info[C.INFO_SUCCESS]:
+        obs, _, terminated, truncated, info = env.step(executed)
+    if not info[C.INFO_SUCCESS] and driver is None:
         return {
             "ok": False,
             "reason": info[C.INFO_FAILURE_REASON] or f"{C.FAIL_NOT_ON_TARGET} ({step.phase})",
@@ -173,20 +194,27 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
         keys = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER, C.INFO_MOVED_CORRECT,
                 C.INFO_IK_FAILURES, C.INFO_ELAPSED_STEPS)  # fmt: skip
     metrics = {k: info[k] for k in keys}
+    if driver is not None:  # which round recorded it, and how much of it the policy drove
+        metrics.update(policy=config.policy, beta=config.beta, policy_share=driven / max(len(frames), 1))
     meta = {S.EP_SEED: seed, S.EP_SUITE: suite.name, S.EP_ENV_ID: env_id, S.EP_SPLIT: config.split,
             S.EP_SCENE: base.layout_dict(), S.EP_METRICS: metrics}  # fmt: skip
     return {"ok": True, "episode": encode_episode(spec, frames), "meta": meta, "vqa": vqa}
 
 
 # --- the parent: ordered commits --------------------------------------------------------------------------
-def generate(config: GenerateConfig) -> dict:
+def generate(config: GenerateConfig, record=record_episode) -> dict:
     """Record every item not yet committed or known to fail; return a report of the run. One generator at
-    a time writes a dataset (a second is refused, naming the first)."""
+    a time writes a dataset (a second is refused, naming the first). `record` records one item in a worker
+    (`record_episode`'s signature, picklable): onevla.eval.dagger passes its policy-driven one."""
+    if config.policy and record is record_episode:
+        raise ConfigError(f"policy {config.policy!r}: a policy-driven (DAgger) recording is made by "
+                          "onevla.eval.dagger (`onevla generate --policy` runs it); sim/ records the expert "
+                          "alone")  # fmt: skip
     with outdir.lock(config.out):
-        return _generate(config)
+        return _generate(config, record)
 
 
-def _generate(config: GenerateConfig) -> dict:
+def _generate(config: GenerateConfig, record) -> dict:
     from onevla.sim.data.reader import geometry_mismatch
     from onevla.sim.data.writer import DatasetWriter
 
@@ -217,7 +245,7 @@ def _generate(config: GenerateConfig) -> dict:
     # SIGTERM stops the run like Ctrl-C: the workers are killed, the committed episodes stay (a write is
     # atomic per episode), and the same command completes the dataset later.
     with stop_on_sigterm(), bar:  # tqdm closes its bar on leaving the block
-        for (env_id, seed), result in _ordered_results(config, spec, todo):
+        for (env_id, seed), result in _ordered_results(config, spec, todo, record):
             finished_at.append(time.perf_counter())
             if result["ok"]:
                 writer.write_episode(result["episode"], result["meta"], result["vqa"])
@@ -248,9 +276,10 @@ def _generate(config: GenerateConfig) -> dict:
     return report
 
 
-# Fields that do not change how an episode is recorded: a rerun may change them (more episodes, tasks, a
-# dataset moved or copied to another --out, ...).
-_RUN_FIELDS = ("out", "tasks", "episodes", "workers", "seed", "progress")
+# Fields a rerun may change: they do not change how an episode is recorded (more episodes, tasks, a dataset
+# moved or copied to another --out, ...), or they are a DAgger round's, appended to the expert's dataset
+# (the policy and beta; each episode's metrics record the share of its steps the policy drove).
+_RUN_FIELDS = ("out", "tasks", "episodes", "workers", "seed", "progress", "policy", "beta")
 
 
 def _check_same_recording(previous: dict | None, config: GenerateConfig, sidecar: Path) -> None:
@@ -266,11 +295,11 @@ def _check_same_recording(previous: dict | None, config: GenerateConfig, sidecar
                           "complete it, or write a new dataset with another --out")  # fmt: skip
 
 
-def _ordered_results(config: GenerateConfig, spec: S.DatasetSpec, todo: list[tuple[str, int]]):
+def _ordered_results(config: GenerateConfig, spec: S.DatasetSpec, todo: list[tuple[str, int]], record):
     """Yield ((env_id, seed), result) in `todo` order, recording with `config.workers` processes."""
     if config.workers == 1:
         for env_id, seed in todo:
-            yield (env_id, seed), record_episode(config, spec, env_id, seed)
+            yield (env_id, seed), record(config, spec, env_id, seed)
         return
     in_flight = 2 * config.workers  # bounded look-ahead: finished episodes wait in memory for their turn
     with process_pool(config.workers) as pool:
@@ -278,7 +307,7 @@ def _ordered_results(config: GenerateConfig, spec: S.DatasetSpec, todo: list[tup
         next_submit = 0
         for position, item in enumerate(todo):
             while next_submit < len(todo) and next_submit < position + in_flight:
-                futures[next_submit] = pool.submit(record_episode, config, spec, *todo[next_submit])
+                futures[next_submit] = pool.submit(record, config, spec, *todo[next_submit])
                 next_submit += 1
             yield item, futures.pop(position).result()
 
