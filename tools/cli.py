@@ -15,8 +15,10 @@ from onevla.eval.evaluate import EvalConfig, evaluate
 
 def _commands() -> dict:
     """Verb -> (config class, function). Imported here so `onevla --help` lists every verb."""
+    from onevla.eval.dagger import generate_main
     from onevla.eval.probe import ProbeConfig, probe_main
-    from onevla.sim.data.generate import GenerateConfig, generate
+    from onevla.sim.data.generate import GenerateConfig
+    from onevla.tools.ablate import AblateConfig, ablate_main
     from onevla.tools.bench import BenchConfig, bench_main
     from onevla.tools.data_cmd import DataConfig, data_main
     from onevla.tools.demo import DemoConfig, demo_main
@@ -26,13 +28,14 @@ def _commands() -> dict:
     from onevla.train.trainer import train_main
 
     return {
-        "generate": (GenerateConfig, generate),
+        "generate": (GenerateConfig, generate_main),
         "data": (DataConfig, data_main),
         "train": (TrainConfig, train_main),
         "eval": (EvalConfig, evaluate),
         "probe": (ProbeConfig, probe_main),
         "view": (ViewConfig, view_main),
         "demo": (DemoConfig, demo_main),
+        "ablate": (AblateConfig, ablate_main),
         "bench": (BenchConfig, bench_main),
         "tokenizer": (TokenizerConfig, tokenizer_main),
     }

@@ -1,17 +1,19 @@
 """`onevla demo`: the whole loop on the embedded default, as the README's main job.
 
-1. record Bridge demonstrations with the scripted expert (DART-perturbed) into `OUT/data`;
-2. train the tiny OneVLA on them through the manipulation stages (`--tasks mani`: stage 1 manipulation +
-   VQA, stage 2 the same mix, stage 3 adds chain-of-thought) into `OUT/train`;
-3. evaluate the trained checkpoint closed loop on the benchmark split (24 configurations per task), beside
-   the blind policy (the same checkpoint, images blanked), the expert and random actions, under SimplerEnv's
-   protocol (`--protocol simpler`: its caps 60/60/60/120 and grasp test; docs/protocols.md) into
-   `OUT/eval` (`OUT/eval-onevla` under `--protocol onevla`, the OneVLA release's 120 steps for every task);
-and print the table. Each phase is resumable: rerunning the command skips what is done (a recorded
-dataset, a finished training run, finished episodes). Phase wall times go to `OUT/demo.json`.
-
-The defaults fit 20 minutes on 2 CPU cores (15-18 measured, phases 1.5-2.9 / 9.5-10.5 / 4.0-4.7); the flags
-scale every phase up.
+1. record demonstrations with the scripted experts: Bridge (DART-perturbed) into `OUT/data`, R2R and RxR
+   (the shortest-path expert with random commands mixed in) into `OUT/data-r2r` and `OUT/data-rxr`;
+2. train one tiny OneVLA on all of them through the paper's three stages (stage 1 manipulation + VQA,
+   stage 2 adds navigation at 6:4 navigation:manipulation, stage 3 adds chain-of-thought) into `OUT/train`;
+3. evaluate the one checkpoint closed loop on both suites beside the blind policy (the same checkpoint,
+   images blanked), the expert and random actions: Bridge on the benchmark split (24 configurations per
+   task) under SimplerEnv's protocol (`--protocol simpler`: its caps 60/60/60/120 and grasp test;
+   docs/protocols.md) into `OUT/eval` (`OUT/eval-onevla` under `--protocol onevla`, the OneVLA release's
+   120 steps for every task); R2R and RxR on val_unseen (unseen houses) under VLN-CE's rules into
+   `OUT/eval-r2r` and `OUT/eval-rxr`;
+and print the tables. `--suite bridge` or `--suite nav` runs the loop on one world alone (the single-task
+recipe: `--tasks mani` or `--tasks navi`). Each phase is resumable: rerunning the command skips what is done
+(a recorded dataset, a finished training run, finished episodes). Phase wall times go to `OUT/demo.json`.
+The flags scale every phase.
 """
 
 import dataclasses
@@ -22,46 +24,61 @@ from pathlib import Path
 
 from onevla.errors import ConfigError
 
+SUITES = {"bridge": ("bridge",), "nav": ("r2r", "rxr"), "both": ("bridge", "r2r", "rxr")}  # --suite: recorded
+TASKS = {"bridge": "mani", "nav": "navi", "both": "both"}  # --suite -> the training run's --tasks
+
 
 @dataclass(frozen=True)
 class DemoConfig:
-    out: str = "runs/demo"  # everything goes under here: data/, train/, eval/, demo.json
-    episodes: int = 100  # recording attempts per task (expert failures are not written)
-    randomization: str = "low"  # training-split randomisation of the recorded scenes (none | low | full)
-    steps: int = 500  # training steps of the tiny preset (batch 32): 9.5-10.5 min on 2 cores
-    eval_episodes: int = 24  # benchmark episodes per task for the trained checkpoint
+    out: str = "runs/demo"  # everything goes under here: data*/, train/, eval*/, demo.json
+    suite: str = "both"  # bridge | nav (R2R and RxR) | both: the worlds recorded, trained and evaluated
+    episodes: int = 100  # Bridge recording attempts per task (expert failures are not written)
+    nav_episodes: int = 200  # navigation recording attempts per suite (R2R and RxR each)
+    randomization: str = (
+        "low"  # training-split randomisation of the recorded Bridge scenes (none | low | full)
+    )
+    steps: int = 500  # training steps of the tiny preset (batch 32)
+    eval_episodes: int = 24  # episodes per task for the trained checkpoint (Bridge: of the benchmark)
     baseline_episodes: int = 8  # per task for the blind, expert and random rows
     state_dropout: float = 0.0  # training: per-sample probability the state token is blanked
     execute: int = 2  # actions executed from each predicted chunk of 5
     denoise_steps: int = 5  # evaluation: Euler steps of the flow-matching head per chunk (the model's: 10)
-    protocol: str = "simpler"  # evaluation protocol: simpler (comparable with SimplerEnv's numbers) | onevla
-    max_steps: int | None = None  # evaluation episode cap; None: each task's under the protocol
+    protocol: str = "simpler"  # Bridge's evaluation protocol: simpler (comparable with SimplerEnv) | onevla
+    max_steps: int | None = None  # evaluation episode cap; None: each task's under its protocol
     workers: int = 2  # processes for recording and for evaluation
     seed: int = 0  # recording seeds start here; the training seed
 
     def __post_init__(self):
-        for name in (
-            "episodes",
-            "steps",
-            "eval_episodes",
-            "baseline_episodes",
-            "execute",
-            "denoise_steps",
-            "workers",
-        ):
+        if self.suite not in SUITES:
+            raise ConfigError(f"suite must be one of {', '.join(SUITES)}; got {self.suite!r}")
+        for name in ("episodes", "nav_episodes", "steps", "eval_episodes", "baseline_episodes", "execute",
+                     "denoise_steps", "workers"):  # fmt: skip
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive; got {getattr(self, name)}")
         if self.max_steps is not None and self.max_steps <= 0:
             raise ConfigError(f"max_steps must be positive, or unset (the protocol's); got {self.max_steps}")
         from onevla.sim.contracts import MANI_PROTOCOLS
 
-        if self.protocol not in MANI_PROTOCOLS:  # checked before the 12 minutes of recording and training
+        if self.protocol not in MANI_PROTOCOLS:  # checked before the minutes of recording and training
             raise ConfigError(f"protocol must be one of {', '.join(MANI_PROTOCOLS)}; got {self.protocol!r}")
         if self.baseline_episodes > self.eval_episodes:
             raise ConfigError("baseline_episodes must not exceed eval_episodes")
 
 
-def demo(config: DemoConfig) -> dict:
+def data_dir(out: Path, suite: str) -> Path:
+    """Where the demo records a suite: OUT/data for Bridge (as before navigation joined), OUT/data-<suite>."""
+    return out / ("data" if suite == "bridge" else f"data-{suite}")
+
+
+def eval_dir(out: Path, suite: str, protocol: str) -> Path:
+    """Where the demo evaluates a suite: OUT/eval (Bridge, simpler), OUT/eval-onevla, OUT/eval-<nav suite>."""
+    if suite == "bridge":
+        return out / ("eval" if protocol == "simpler" else f"eval-{protocol}")
+    return out / f"eval-{suite}"
+
+
+def demo(config: DemoConfig) -> dict[str, dict]:
+    """Record, train and evaluate; the evaluation summary of each suite, by suite name."""
     from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.evaluate import EvalConfig, evaluate
     from onevla.sim.data.generate import GenerateConfig, generate
@@ -71,38 +88,48 @@ def demo(config: DemoConfig) -> dict:
 
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
+    suites = SUITES[config.suite]
     times: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    data = out / "data"
-    generate(GenerateConfig(suite="bridge", episodes=config.episodes, workers=config.workers,
-                            seed=config.seed, out=str(data), randomization=config.randomization))  # fmt: skip
+    for suite in suites:
+        bridge = suite == "bridge"
+        generate(GenerateConfig(suite=suite, episodes=config.episodes if bridge else config.nav_episodes,
+                                workers=config.workers, seed=config.seed, out=str(data_dir(out, suite)),
+                                **({"randomization": config.randomization} if bridge else {})))  # fmt: skip
     times["generate_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     run = out / "train"
-    train_config = TrainConfig(preset="tiny", data=(str(data),), out=str(run), tasks="mani",
+    data = tuple(str(data_dir(out, s)) for s in suites)
+    train_config = TrainConfig(preset="tiny", data=data, out=str(run), tasks=TASKS[config.suite],
                                steps=config.steps, state_dropout=config.state_dropout,
                                seed=config.seed)  # fmt: skip
     last = ckpt.last_checkpoint(run)
-    if last is None or json.loads((last / ckpt.TRAIN_STATE).read_text())["step"] < config.steps:
+    if last is None or ckpt.read_train_state(last)["step"] < config.steps:
         train(dataclasses.replace(train_config, resume=last is not None))
     times["train_s"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    evaluated = out / ("eval" if config.protocol == "simpler" else f"eval-{config.protocol}")
     policies = (f"checkpoint:{run}", f"blind:{run}", "expert", "random")
     acting = PolicyConfig(execute=config.execute, num_steps=config.denoise_steps)
-    summary = evaluate(EvalConfig(policy=policies, suite="bridge", split="benchmark",
-                                  episodes=config.eval_episodes, baseline_episodes=config.baseline_episodes,
-                                  workers=config.workers, checkpoint=acting, protocol=config.protocol,
-                                  max_steps=config.max_steps, out=str(evaluated)))  # fmt: skip
-    times["eval_s"] = time.perf_counter() - t0
+    summaries, tables = {}, []
+    for suite in suites:
+        t0 = time.perf_counter()
+        evaluated = eval_dir(out, suite, config.protocol)
+        protocol = {"protocol": config.protocol} if suite == "bridge" else {}  # navigation: VLN-CE's only
+        summaries[suite] = evaluate(EvalConfig(
+            policy=policies, suite=suite, episodes=config.eval_episodes,
+            baseline_episodes=config.baseline_episodes, workers=config.workers, checkpoint=acting,
+            max_steps=config.max_steps, out=str(evaluated), **protocol,
+        ))  # fmt: skip
+        times[f"eval_{suite}_s"] = time.perf_counter() - t0
+        tables.append(str(evaluated / "table.md"))
+    times["eval_s"] = sum(v for k, v in times.items() if k.startswith("eval_") and k != "eval_s")
     record = {"config": dataclasses.asdict(config), **{k: round(v, 1) for k, v in times.items()}}
     (out / "demo.json").write_text(json.dumps(record, indent=1) + "\n")
     print(f"\ndemo phases: record {times['generate_s'] / 60:.1f} min, train {times['train_s'] / 60:.1f} min, "
-          f"evaluate {times['eval_s'] / 60:.1f} min; table in {evaluated / 'table.md'}")  # fmt: skip
-    return summary
+          f"evaluate {times['eval_s'] / 60:.1f} min; tables in {', '.join(tables)}")  # fmt: skip
+    return summaries
 
 
 def demo_main(config: DemoConfig) -> None:
