@@ -102,9 +102,10 @@ def demo(config: DemoConfig) -> dict[str, dict]:
     t0 = time.perf_counter()
     run = out / "train"
     data = tuple(str(data_dir(out, s)) for s in suites)
+    # five checkpoints, so `onevla eval --policy "checkpoint:OUT/train/step-*"` draws its learning curve
     train_config = TrainConfig(preset="tiny", data=data, out=str(run), tasks=TASKS[config.suite],
-                               steps=config.steps, state_dropout=config.state_dropout,
-                               seed=config.seed)  # fmt: skip
+                               steps=config.steps, state_dropout=config.state_dropout, seed=config.seed,
+                               save_every=max(config.steps // 5, 1))  # fmt: skip
     last = ckpt.last_checkpoint(run)
     if last is None or ckpt.read_train_state(last)["step"] < config.steps:
         train(dataclasses.replace(train_config, resume=last is not None))
