@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from onevla.errors import ConfigError
-from onevla.eval.report import wilson_interval
+from onevla.eval.report import pooled_rate
 from onevla.sim import contracts as C
 from onevla.train.checkpoint import CHECKPOINTS, STEP_DIR, TRAIN_SECONDS, TRAIN_STATE
 
@@ -45,11 +45,7 @@ def _points(summary: dict) -> dict[str, list[dict]]:
     """Per run: one point per evaluated checkpoint of it (step, training minutes, the rates with intervals),
     in step order."""
     nav = summary.get("task_type") == C.TASK_NAVI
-    rates = (
-        (("success_rate", C.INFO_SUCCESS), ("oracle_success_rate", C.INFO_ORACLE_SUCCESS))
-        if nav
-        else (("success_rate", C.INFO_SUCCESS),)
-    )
+    rates = ("success_rate", "oracle_success_rate") if nav else ("success_rate",)
     runs: dict[str, list[dict]] = {}
     for name, identity in summary.get("checkpoints", {}).items():
         if not name.startswith("checkpoint:") or identity.get("step") is None:
@@ -57,13 +53,10 @@ def _points(summary: dict) -> dict[str, list[dict]]:
         model_dir = Path(identity["checkpoint"])
         state_path = model_dir / TRAIN_STATE
         state = json.loads(state_path.read_text()) if state_path.is_file() else {}
-        tasks = summary["policies"][name]["tasks"].values()
+        tasks = list(summary["policies"][name]["tasks"].values())
         seconds = state.get(TRAIN_SECONDS)  # None for a checkpoint saved before it was recorded
         point = {"step": identity["step"], "minutes": seconds / 60 if seconds is not None else None}
-        for key, _ in rates:
-            n = sum(t["episodes"] for t in tasks)
-            k = round(sum(t[key] * t["episodes"] for t in tasks))
-            point[key] = (k / n if n else 0.0, *wilson_interval(k, n))
+        point.update({key: pooled_rate(tasks, key) for key in rates})
         runs.setdefault(str(model_dir.parent.parent), []).append(point)
     return {run: sorted(points, key=lambda p: p["step"]) for run, points in runs.items()}
 

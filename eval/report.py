@@ -121,6 +121,14 @@ def stop_behaviour(results: list[dict]) -> dict:
     return {"stopped_early_rate": early / len(results), "never_stopped_rate": own.count(False) / len(results)}
 
 
+def pooled_rate(tasks: list[dict], key: str) -> tuple[float, float, float]:
+    """(rate, lo, hi): a rate over the pooled episodes of several tasks' summaries (`summarize_task`), with
+    its 95 % Wilson interval; what a curve or an ablation reports for a whole suite."""
+    n = sum(t["episodes"] for t in tasks)
+    k = round(sum(t[key] * t["episodes"] for t in tasks))
+    return (k / n if n else 0.0, *wilson_interval(k, n))
+
+
 def _mean(values: list[float]) -> float | None:
     return sum(values) / len(values) if values else None
 

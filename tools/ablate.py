@@ -133,16 +133,12 @@ def ablate(config: AblateConfig) -> dict:
 def suite_rates(summary: dict) -> dict:
     """The evaluated policy's rates on a suite, pooled over its tasks' episodes, each (rate, lo, hi) with
     the 95 % Wilson interval: success (every suite) and oracle success (navigation)."""
-    from onevla.eval.report import wilson_interval
+    from onevla.eval.report import pooled_rate
 
-    tasks = next(iter(summary["policies"].values()))["tasks"].values()
-    n = sum(t["episodes"] for t in tasks)
-    out = {"episodes": n}
-    keys = ["success_rate"] + (["oracle_success_rate"] if "oracle_success_rate" in next(iter(tasks)) else [])
-    for key in keys:
-        k = round(sum(t[key] * t["episodes"] for t in tasks))
-        out[key] = [k / n if n else 0.0, *wilson_interval(k, n)]
-    return out
+    tasks = list(next(iter(summary["policies"].values()))["tasks"].values())
+    keys = ["success_rate"] + (["oracle_success_rate"] if "oracle_success_rate" in tasks[0] else [])
+    rates = {key: list(pooled_rate(tasks, key)) for key in keys}
+    return {"episodes": sum(t["episodes"] for t in tasks), **rates}
 
 
 def _cell(rates: dict | None, key: str) -> str:

@@ -47,7 +47,8 @@ def write_dataset(
                 frame[S.COT] = ""
             if keypoints:
                 frame[S.KEYPOINTS] = rng.uniform(-0.8, 0.8, C.KEYPOINT_DIM).astype(np.float32)
-        writer.write_episode(encode_episode(spec, frames), episode_meta(seed + i, spec.suite), vqa_rows(length))
+        meta = episode_meta(seed + i, spec.suite)
+        writer.write_episode(encode_episode(spec, frames), meta, vqa_rows(length))
         written.append(frames)
     return written
 
