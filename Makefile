@@ -12,8 +12,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-# Main job: record Bridge demonstrations, train the tiny OneVLA, evaluate it closed loop beside its blind,
-# expert and random baselines on the benchmark, print the table (about 20 minutes on 2 cores).
+# Main job: record Bridge, R2R and RxR demonstrations, train one tiny OneVLA on both worlds, evaluate it closed
+# loop on both beside its blind, expert and random baselines, print the tables (about 33 minutes on 2 cores).
 demo: $(STAMP)
 	$(VENV)/bin/onevla demo --out runs/demo
 
