@@ -10,6 +10,8 @@ to it (`--seed` beyond its largest), and each episode's metrics record `policy_s
 the policy drove. The checkpoint sees every step (its frame history stays whole) whoever drives.
 """
 
+from pathlib import Path
+
 import numpy as np
 
 from onevla.errors import ConfigError
@@ -48,8 +50,6 @@ def record_dagger_episode(config: GenerateConfig, spec, env_id: str, seed: int) 
 
 def dagger(config: GenerateConfig) -> dict:
     """Record a DAgger round into `config.out`; the policy is loaded (and checked) before any episode."""
-    from pathlib import Path
-
     from onevla.eval.policies import _checkpoint_name, make_policy
     from onevla.sim.data import schema as S
     from onevla.sim.data.reader import DatasetReader
