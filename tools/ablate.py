@@ -93,9 +93,8 @@ def ablate(config: AblateConfig) -> dict:
     """Train and evaluate every arm not yet done; write and return the table's numbers."""
     from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.evaluate import EvalConfig, evaluate
-    from onevla.train import checkpoint as ckpt
     from onevla.train.config import TrainConfig
-    from onevla.train.trainer import train
+    from onevla.train.trainer import train_to_end
 
     out = Path(config.out)
     suites = data_suites(config.data)
@@ -110,10 +109,8 @@ def ablate(config: AblateConfig) -> dict:
         run = out / arm / "train"
         train_config = TrainConfig(preset=config.preset, data=config.data, out=str(run), tasks=tasks,
                                    single_stage=single, steps=config.steps, seed=config.seed)  # fmt: skip
-        last = ckpt.last_checkpoint(run)
-        if last is None or ckpt.read_train_state(last)["step"] < config.steps:
-            print(f"\nablate: training arm {arm} ({config.steps} steps) into {run}", flush=True)
-            train(dataclasses.replace(train_config, resume=last is not None))
+        print(f"\nablate: arm {arm}: {config.steps} steps in {run} (skipped when done)", flush=True)
+        train_to_end(train_config)
         results[arm] = {}
         for suite in arm_suites(arm, suites):
             print(f"\nablate: evaluating arm {arm} on {suite}", flush=True)

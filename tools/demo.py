@@ -82,9 +82,8 @@ def demo(config: DemoConfig) -> dict[str, dict]:
     from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.evaluate import EvalConfig, evaluate
     from onevla.sim.data.generate import GenerateConfig, generate
-    from onevla.train import checkpoint as ckpt
     from onevla.train.config import TrainConfig
-    from onevla.train.trainer import train
+    from onevla.train.trainer import train_to_end
 
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -106,9 +105,7 @@ def demo(config: DemoConfig) -> dict[str, dict]:
     train_config = TrainConfig(preset="tiny", data=data, out=str(run), tasks=TASKS[config.suite],
                                steps=config.steps, state_dropout=config.state_dropout, seed=config.seed,
                                save_every=max(config.steps // 5, 1))  # fmt: skip
-    last = ckpt.last_checkpoint(run)
-    if last is None or ckpt.read_train_state(last)["step"] < config.steps:
-        train(dataclasses.replace(train_config, resume=last is not None))
+    train_to_end(train_config)
     times["train_s"] = time.perf_counter() - t0
 
     policies = (f"checkpoint:{run}", f"blind:{run}", "expert", "random")

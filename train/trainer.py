@@ -412,6 +412,16 @@ def _record(line: str) -> dict | None:
     return record if ok else None
 
 
+def train_to_end(config: TrainConfig) -> bool:
+    """Train the run at `config.out` to `config.steps`: from scratch, by resuming it, or not at all when its
+    last checkpoint already has them (the demo and the ablations rerun this way). Whether it trained."""
+    last = ckpt.last_checkpoint(config.out)
+    if last is not None and ckpt.read_train_state(last)["step"] >= config.steps:
+        return False
+    train(dataclasses.replace(config, resume=last is not None))
+    return True
+
+
 def train_main(config: TrainConfig) -> None:
     """Train, then print the summary as one JSON line (one per process under torchrun)."""
     print(json.dumps(train(config)), flush=True)
