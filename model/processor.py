@@ -36,9 +36,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
 from onevla.errors import CheckpointError, ConfigError
+from onevla.images import resize_square
 from onevla.model import batch as B
 from onevla.model.config import OneVLAConfig, read_checkpoint_json
 from onevla.model.normalizer import STATS_FILE, Normalizer
@@ -190,8 +190,8 @@ class OneVLAProcessor:
             )
         vision = self.config.vision
         history = sample.history[-self.config.max_history_frames :] if self.config.max_history_frames else []
-        images = [_resize(f, vision.history_image_size) for f in history]
-        images += [_resize(sample.images[c], vision.image_size) for c in cameras]
+        images = [resize_square(f, vision.history_image_size) for f in history]
+        images += [resize_square(sample.images[c], vision.image_size) for c in cameras]
         text = sample.question if sample.question is not None else sample.instruction
         return images, text
 
@@ -445,15 +445,6 @@ def build_qwen_processor(config: OneVLAConfig):
     )
 
 
-def _resize(image: np.ndarray, size: int) -> np.ndarray:
-    image = np.asarray(image)
-    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-        raise ConfigError(f"images must be uint8 (H, W, 3); got {image.dtype} {image.shape}")
-    if image.shape[:2] == (size, size):
-        return image if image.flags.writeable else image.copy()  # torch warns on read-only arrays
-    return np.array(Image.fromarray(image).resize((size, size), Image.BILINEAR))
-
-
 # --- the fast path's pieces ---------------------------------------------------------------------------------
 _MISSING = object()  # a prompt not in the cache (None there means: the reference path for that prompt)
 
@@ -476,7 +467,7 @@ class _QwenPixels:
     normalise: the same float32 numbers, so the same rounding), then cuts (H/P, W/P) patches of P px,
     ordered by merge window (m x m patches that merge into one visual token are consecutive rows), each
     row (C, T, P, P) with the still image repeated over the T temporal frames. The grid is (1, H/P, W/P).
-    (Its RGB conversion does nothing to the (H, W, 3) uint8 frames `_resize` returns.) Every number comes
+    (Its RGB conversion does nothing to the (H, W, 3) uint8 frames of `resize_square`.) Every number comes
     from the image processor; `of` refuses settings this does not replicate, and each new prompt checks
     these rows against Qwen's own on probe images (`OneVLAProcessor._build_prompt`)."""
 

@@ -12,7 +12,7 @@ import tyro
 from train_helpers import assert_same_samples, tiny_config, write_dataset
 
 from onevla.errors import ConfigError
-from onevla.model.processor import _resize
+from onevla.images import resize_square
 from onevla.sim import contracts as C
 from onevla.train.config import TrainConfig
 from onevla.train.data import FRAME_CACHE_BYTES, FRAME_CACHE_MB, KINDS, SPLITS, FrameCache, TrainData
@@ -171,7 +171,7 @@ def test_the_processor_resize_copies_read_only_images(roots, config):
     image = data.sample("train", "mani", 0, np.random.default_rng(0)).images[config.mani_cameras[0]]
     assert not image.flags.writeable
     for size in (image.shape[0], config.vision.image_size):
-        out = _resize(image, size)
+        out = resize_square(image, size)
         assert out.shape == (size, size, 3) and out.flags.writeable and not np.shares_memory(out, image)
 
 
