@@ -14,6 +14,7 @@ what lies between an env observation and the simulator, so eval and a policy ser
   or on what ran before.
 """
 
+import copy
 import dataclasses
 import hashlib
 import re
@@ -210,6 +211,15 @@ class CheckpointPolicy:
         self._seed: int | None = None  # set by reset; act before it is an error
 
     # --- episode ------------------------------------------------------------------------------------------
+    def session(self) -> "CheckpointPolicy":
+        """Another policy on the same loaded model with its own episode state (queue, history, seed): one
+        per connection of a policy server. Model calls of sessions must not overlap (the server runs them
+        one at a time)."""
+        other = copy.copy(self)
+        other._clear()
+        other._seed = None
+        return other
+
     def reset(self, env, seed: int) -> None:
         """Start an episode: clear the chunk queue, the ensemble buffer, the frame history and the texts;
         `seed` (the episode seed) seeds the flow noise of every model call. `env` is not used."""

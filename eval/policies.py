@@ -4,6 +4,7 @@
 bounds (the floor). `checkpoint:SPEC` is a trained OneVLA (`eval.checkpoint_policy.CheckpointPolicy`) and
 `blind:SPEC` the same checkpoint with every image blanked (the blind baseline); SPEC is a run directory
 (its last checkpoint), `RUN/STEP`, `RUN/step-XXXXXXX` or a model directory (`resolve_checkpoint`).
+`remote:ws://HOST:PORT` is the policy a server serves there (`onevla serve`; eval.remote.RemotePolicy).
 """
 
 import dataclasses
@@ -14,6 +15,8 @@ from typing import Protocol
 import numpy as np
 
 from onevla.errors import ConfigError, EvalError, OneVLAError
+from onevla.eval.remote import FORM as REMOTE_FORM
+from onevla.eval.remote import remote_url
 from onevla.sim import contracts as C
 from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
 from onevla.sim.suites import SUITES, suite_of
@@ -59,6 +62,10 @@ class RandomPolicy:
     def __init__(self):
         self._rng = np.random.default_rng(0)
 
+    def session(self) -> "RandomPolicy":
+        """Another random policy (a policy server makes one per connection)."""
+        return RandomPolicy()
+
     def reset(self, env, seed: int) -> None:
         self._rng = np.random.default_rng([seed, 104729])
 
@@ -74,6 +81,7 @@ class RandomPolicy:
 POLICIES = {"expert": ExpertPolicy, "random": RandomPolicy}  # the built-ins, by name
 CHECKPOINT_KINDS = ("checkpoint", "blind")  # prefixes of "KIND:SPEC" names (a checkpoint, with images or not)
 CHECKPOINT_FORMS = tuple(f"{kind}:RUN[/STEP]" for kind in CHECKPOINT_KINDS)  # for error messages
+POLICY_FORMS = (*POLICIES, *CHECKPOINT_FORMS, REMOTE_FORM)  # every valid form, for error messages
 
 
 def _checkpoint_name(name: str) -> tuple[str, str] | None:
@@ -84,8 +92,8 @@ def _checkpoint_name(name: str) -> tuple[str, str] | None:
 
 def is_valid_policy(name: str) -> bool:
     """Whether `make_policy` knows the name: a built-in, or a well-formed "checkpoint:SPEC" / "blind:SPEC"
-    (whether SPEC exists is checked when the policy is made, by `resolve_checkpoint`)."""
-    return name in POLICIES or _checkpoint_name(name) is not None
+    (whether SPEC exists is checked when the policy is made, by `resolve_checkpoint`) or "remote:ws://..."."""
+    return name in POLICIES or _checkpoint_name(name) is not None or remote_url(name) is not None
 
 
 def make_policy(name: str, policy_config=None) -> Policy:
@@ -93,6 +101,11 @@ def make_policy(name: str, policy_config=None) -> Policy:
 
     `policy_config` (an `eval.checkpoint_policy.PolicyConfig`, default one when None) configures a checkpoint
     policy; its `blind` field is set by the name's prefix. Built-ins take no config."""
+    url = remote_url(name)
+    if url is not None:
+        from onevla.eval.remote import RemotePolicy
+
+        return RemotePolicy(url)
     checkpoint = _checkpoint_name(name)
     if checkpoint is not None:
         from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig  # torch: only when asked
@@ -102,7 +115,7 @@ def make_policy(name: str, policy_config=None) -> Policy:
         return CheckpointPolicy(spec, config)
     if name not in POLICIES:
         raise ConfigError(
-            f"unknown policy {name!r}; valid policies: {', '.join((*POLICIES, *CHECKPOINT_FORMS))} "
+            f"unknown policy {name!r}; valid policies: {', '.join(POLICY_FORMS)} "
             "(RUN: a run directory or a model directory; STEP: a step number or step-XXXXXXX)"
         )
     return POLICIES[name]()
@@ -117,7 +130,8 @@ def policy_identity(policy: Policy) -> dict:
     if info is None:
         return {"policy": policy.name}
     identity = info()
-    identity["config"] = {k: v for k, v in identity["config"].items() if k != "threads"}
+    if "config" in identity:
+        identity["config"] = {k: v for k, v in identity["config"].items() if k != "threads"}
     return json.loads(json.dumps(identity))  # as the episode log holds it (tuples as lists), to compare
 
 

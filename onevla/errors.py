@@ -40,3 +40,21 @@ class EvalError(OneVLAError, RuntimeError):
 class CheckpointError(OneVLAError, ValueError):
     """A checkpoint's file is missing, cut short, not valid JSON, holds a value of the wrong type, or does not
     fit the checkpoint's other files (names the file and what is wrong)."""
+
+
+class RequirementError(EvalError):
+    """An evaluation finished, and its report is written, but a requirement on it (`--require`) was not met.
+    The command line exits with status 1 for it, 2 for every other project error: a CI job can tell a
+    model that missed its threshold from a run that broke."""
+
+    exit_code = 1
+
+
+class ProtocolError(OneVLAError, ValueError):
+    """A message to or from a policy server is not what the wire protocol requires (names the field and
+    what was expected). The server answers it with an error reply and keeps serving."""
+
+
+class RemoteError(OneVLAError, RuntimeError):
+    """A policy server cannot be reached, does not answer in time, or answered with an error (names the
+    server and what to do)."""

@@ -17,6 +17,7 @@ def _commands() -> dict:
     """Verb -> (config class, function). Imported here so `onevla --help` lists every verb."""
     from onevla.eval.dagger import generate_main
     from onevla.eval.probe import ProbeConfig, probe_main
+    from onevla.eval.server import ServeConfig, serve_main
     from onevla.sim.data.generate import GenerateConfig
     from onevla.tools.ablate import AblateConfig, ablate_main
     from onevla.tools.bench import BenchConfig, bench_main
@@ -33,6 +34,7 @@ def _commands() -> dict:
         "train": (TrainConfig, train_main),
         "eval": (EvalConfig, evaluate),
         "probe": (ProbeConfig, probe_main),
+        "serve": (ServeConfig, serve_main),
         "view": (ViewConfig, view_main),
         "demo": (DemoConfig, demo_main),
         "ablate": (AblateConfig, ablate_main),
@@ -43,7 +45,8 @@ def _commands() -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     """Parse and run a verb. A project error (a user's mistake, or a fault the verb detected and named) is
-    printed as one line on stderr with exit status 2, never as a traceback; Ctrl-C exits with 130."""
+    printed as one line on stderr with exit status 2 (1 for an unmet `eval --require`: its `exit_code`),
+    never as a traceback; Ctrl-C exits with 130."""
     commands = _commands()
     config = tyro.extras.subcommand_cli_from_dict(
         {verb: cls for verb, (cls, _) in commands.items()}, prog="onevla", args=argv
@@ -54,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
                 run(config)
             except OneVLAError as exc:
                 print(f"onevla {verb}: error: {exc}", file=sys.stderr, flush=True)
-                raise SystemExit(2) from None
+                raise SystemExit(getattr(exc, "exit_code", 2)) from None
             except KeyboardInterrupt:
                 print(f"onevla {verb}: interrupted", file=sys.stderr, flush=True)
                 raise SystemExit(130) from None
