@@ -12,8 +12,9 @@ from onevla import outdir
 from onevla.errors import ConfigError, EvalError
 from onevla.eval.checkpoint_policy import PolicyConfig
 from onevla.eval.curve import expand_checkpoints, write_curve
+from onevla.eval.gate import gate, parse_requirements
 from onevla.eval.parallel import Item, Setup, run_items
-from onevla.eval.policies import CHECKPOINT_FORMS, POLICIES, is_valid_policy, load_policies, policy_identity
+from onevla.eval.policies import POLICY_FORMS, is_valid_policy, load_policies, policy_identity
 from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.processes import stop_on_sigterm
 from onevla.sim import contracts as C
@@ -25,8 +26,9 @@ from onevla.sim.suites import SUITES, get_suite
 class EvalConfig:
     """Closed-loop evaluation of policies on a suite: what to evaluate and where to write the report."""
 
-    # Policies to roll out; the first is the one under evaluation. Built-ins (expert, random) or a trained
-    # checkpoint: checkpoint:RUN[/STEP], and blind:RUN[/STEP] for the same checkpoint with blanked images.
+    # Policies to roll out; the first is the one under evaluation. Built-ins (expert, random), a trained
+    # checkpoint: checkpoint:RUN[/STEP], blind:RUN[/STEP] for the same checkpoint with blanked images, or
+    # remote:ws://HOST:PORT for the policy a server serves there (onevla serve; docs/serving.md).
     policy: tuple[str, ...] = ("expert",)
     suite: str = "bridge"  # a suite in onevla.sim.suites.SUITES
     # None: the suite's default. Bridge: benchmark (the 24 fixed configurations per task) or train (drawn
@@ -54,10 +56,15 @@ class EvalConfig:
     # How checkpoint and blind policies act (chunks, ensembling, gripper, CoT, weights).
     checkpoint: PolicyConfig = field(default_factory=PolicyConfig)
     out: str = "runs/eval"  # output directory (episodes.jsonl, summary.json, table.md, config.json)
+    # Requirements on the summary, each "[POLICY@]TASK.METRIC OP NUMBER" (eval/gate.py), e.g.
+    # "PutCarrotOnPlate.success_rate>=0.9" or "random@average.success_rate<=0.1" (POLICY: the first if left
+    # out; OP: >= <= > < ==). Checked once summary.json is written: a failed one fails the run, naming it.
+    require: tuple[str, ...] = ()
+    junit: str | None = None  # a JUnit XML report to write (a test case per policy and task); None: none
 
     def __post_init__(self):
         object.__setattr__(self, "policy", expand_checkpoints(tuple(self.policy)))  # RUN/step-*: each saved
-        valid = ", ".join((*POLICIES, *CHECKPOINT_FORMS))
+        valid = ", ".join(POLICY_FORMS)
         if not self.policy:
             raise ConfigError(f"policy needs at least one of {valid}")
         for name in self.policy:
@@ -94,7 +101,11 @@ class EvalConfig:
                 "(episode i is configuration i % 24); the 95 % intervals count repeats as independent",
                 stacklevel=2,
             )
-        self.env_ids()  # validates `tasks`
+        if isinstance(self.require, str):  # one requirement given from Python as a bare string
+            object.__setattr__(self, "require", (self.require,))
+        parse_requirements(self.require, self.policy, suite, self.env_ids())  # validates `tasks`, `require`
+        if self.junit is not None and (not self.junit or Path(self.junit).is_dir()):
+            raise ConfigError(f"junit must be a file to write (e.g. runs/eval/junit.xml); got {self.junit!r}")
         self.env_kwargs()  # validates the env fields
         caps = set(self.max_steps_by_task().values())
         if self.max_steps is None and len(caps) == 1:
@@ -216,6 +227,8 @@ def evaluate(config: EvalConfig) -> dict:
 
 
 def _evaluate(config: EvalConfig, out: Path) -> dict:
+    if config.junit is not None:  # a failed run leaves none: CI must never show an earlier run's report
+        Path(config.junit).unlink(missing_ok=True)
     _check_same_settings(out / "config.json", config)
     env_ids = config.env_ids()
     policies = load_policies(config.policy, config.checkpoint, env_ids[0], config.env_kwargs(), config.seed)
@@ -279,4 +292,5 @@ def _evaluate(config: EvalConfig, out: Path) -> dict:
     curve = write_curve(summary, out)
     if curve is not None:
         print(f"learning curve: {curve}")
+    gate(summary, parse_requirements(config.require, config.policy, suite, env_ids), config.junit, out)
     return summary
