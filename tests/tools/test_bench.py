@@ -114,7 +114,7 @@ def test_training_metrics_compare_one_and_two_processes(tmp_path):
     assert result["metrics"]["ddp_scaling_2p"]["goal"] == 1.6
 
 
-def test_eval_metrics_time_the_rollout_loop_against_its_parts(tmp_path):
+def test_eval_metrics_time_the_rollout_loop_and_the_server_against_their_parts(tmp_path):
     path = tmp_path / "bench.json"
     only_eval = dict(datagen_episodes=0, model_presets=(), train_steps=0, nav_steps=0, eval_episodes=2,
                      flops_presets=(), mfu_blocks=0, speedup_steps=0)  # fmt: skip
@@ -123,6 +123,10 @@ def test_eval_metrics_time_the_rollout_loop_against_its_parts(tmp_path):
     overhead = result["metrics"]["eval_step_overhead"]
     assert overhead["goal"] == 1.1 and overhead["value"] >= 1.0  # the loop cannot cost less than its parts
     assert len(result["eval"]["ratios"]) == 2 and result["metrics"]["eval_scaling_2w"]["value"] > 0
+    served = result["metrics"]["serve_overhead"]
+    assert served["goal"] == 1.2 and served["value"] > 0 and len(result["eval"]["serve"]["ratios"]) == 4
+    sizes = result["eval"]["serve"]["bytes_per_call"]  # one 112 px camera of two, any env size
+    assert sizes["sent_224"] == sizes["sent_112"] < sizes["all_cameras_112"] < sizes["all_cameras_224"]
 
 
 # --- FLOP counting, train_mfu, train_speedup, FLOPs per sample, cached_speedup ------------------------------
