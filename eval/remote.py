@@ -140,12 +140,8 @@ class RemotePolicy:
     def act(self, obs: dict) -> np.ndarray:
         if not self._sent:
             raise RemoteError("call reset(env, seed) before act(obs): the server needs the seed first")
-        task = obs[C.OBS_TASK]
-        cameras = self.metadata.get("cameras", {}).get(task)
-        size = self.metadata.get("image_size")
-        images = obs[C.OBS_IMAGES]
-        larger = size is not None and any(np.asarray(im).shape[0] > size for im in images.values())
-        data = wire.packb(wire.observation_message(obs, cameras, size if larger else None))
+        cameras = self.metadata.get("cameras", {}).get(obs[C.OBS_TASK])
+        data = wire.packb(wire.observation_message(obs, cameras, self.metadata.get("image_size")))
         reply = self._call(data)
         action = wire.action_from_reply(reply)
         self._actions.append(action)

@@ -262,7 +262,8 @@ class ServerThread:
 
     def start(self) -> "ServerThread":
         self._thread.start()
-        self._ready.wait(30)
+        if not self._ready.wait(60):
+            raise RuntimeError(f"the policy server on port {self.server.port} did not start in 60 s")
         if self._error is not None:
             raise self._error
         return self

@@ -123,15 +123,17 @@ def error_text(exc: Exception) -> str:
 
 # --- observations -------------------------------------------------------------------------------------------
 def observation_message(obs: dict, cameras=None, image_size: int | None = None) -> dict:
-    """An env observation as the client sends it: only `cameras` (None: all) of its images, each resized to
-    `image_size` px square when given and different (the model's own resize, so the model sees the same
-    pixels), uint8; the state as float32; instruction and task as strings."""
+    """An env observation as the client sends it: only `cameras` (None: all) of its images, each larger than
+    `image_size` px (when given) resized to that square by the model's own resize, so the model sees the
+    same pixels (a smaller one is sent as it is: the model resizes it the same way), uint8; the state as
+    float32; instruction and task as strings."""
     images = obs[C.OBS_IMAGES]
     keep = list(images) if cameras is None else [c for c in cameras if c in images]
     out = {}
     for camera in keep:
         image = np.asarray(images[camera])
-        out[camera] = image if image_size is None else resize_square(image, image_size)
+        larger = image_size is not None and max(image.shape[:2]) > image_size
+        out[camera] = resize_square(image, image_size) if larger else image
     return {
         C.OBS_IMAGES: out,
         C.OBS_INSTRUCTION: str(obs[C.OBS_INSTRUCTION]),
