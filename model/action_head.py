@@ -362,9 +362,11 @@ class FlowMatchingActionHead(nn.Module):
         state: torch.Tensor | None = None,  # (B, S)
         noise_draws: int = 1,
         generator: torch.Generator | None = None,
+        draws: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Per-sample flow-matching loss (B,): weighted MSE between predicted and target velocity a - eps,
-        averaged over `noise_draws` independent (eps, t) draws evaluated in one batched pass."""
+        averaged over `noise_draws` independent (eps, t) draws evaluated in one batched pass. `draws`, when
+        given, are those (eps, t) (`draw` of B samples, or their rows); else they are drawn here."""
         if noise_draws < 1:
             raise ConfigError(f"noise_draws = {noise_draws} is invalid; it must be >= 1")
         b = actions.shape[0]
@@ -374,10 +376,7 @@ class FlowMatchingActionHead(nn.Module):
             state = None if state is None else state.repeat_interleave(noise_draws, 0)
             ctx = ctx.repeat_interleave(noise_draws)
         actions = actions.float()
-        noise = _randn(actions.shape, generator, actions.device)
-        t = sample_flow_time(
-            actions.shape[0], self.config.beta_alpha, self.config.beta_beta, generator, actions.device
-        )
+        noise, t = draws if draws is not None else self.draw(b, noise_draws, generator, actions.device)
         t_ = t[:, None, None]
         noisy = (1 - t_) * noise + t_ * actions  # x_t = (1 - t) eps + t a
         target = actions - noise
@@ -385,6 +384,13 @@ class FlowMatchingActionHead(nn.Module):
         w = weights.float()
         per_draw = (w * sq_err).sum(dim=(1, 2)) / w.sum(dim=(1, 2)).clamp(min=_MIN_WEIGHT_SUM)
         return per_draw.view(b, noise_draws).mean(dim=1)
+
+    def draw(self, n: int, noise_draws: int, generator: torch.Generator | None, device) -> tuple:
+        """The random part of `loss` for n samples: noise eps (n * noise_draws, T, A) and flow times t
+        (n * noise_draws,), sample i's draws in rows i * noise_draws onwards."""
+        cfg = self.config
+        noise = _randn((n * noise_draws, cfg.horizon, cfg.action_dim), generator, device)
+        return noise, sample_flow_time(n * noise_draws, cfg.beta_alpha, cfg.beta_beta, generator, device)
 
     @torch.no_grad()
     def sample(

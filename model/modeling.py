@@ -142,15 +142,78 @@ class OneVLA(nn.Module):
         return torch.where(task_is_nav[:, None], nav, mani)[:, None, :].to(task_is_nav.device)
 
     def compute_loss(
-        self, batch: dict, loss: LossConfig | None = None, generator: torch.Generator | None = None
+        self,
+        batch: dict | list[dict],
+        loss: LossConfig | None = None,
+        generator: torch.Generator | None = None,
+        positions: list[list[int]] | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """(loss, metrics) of a batch. `loss` overrides the config's weights (a curriculum stage's);
         `generator` draws the flow noise and times (the trainer seeds it per step, so a step's loss does
-        not depend on how the global batch was split over processes)."""
+        not depend on how the global batch was split over processes).
+
+        `batch` may be a list of batches: groups of one batch's samples, each padded to its own longest
+        sequence (`OneVLAProcessor.groups`), `positions[g]` the places of group g's samples in the whole
+        (default: one after the other). The loss is then the whole batch's: every term is a mean over all
+        the groups' tokens or samples, and the random draws (state dropout, flow noise and times) are made
+        for the whole batch in sample order and handed out by position, so grouping changes no number but
+        by float rounding."""
         cfg = loss or self.config.loss
+        batches = batch if isinstance(batch, list) else [batch]
+        if positions is None:
+            sizes = [len(b[B.INPUT_IDS]) for b in batches]
+            positions = [list(range(sum(sizes[:g]), sum(sizes[: g + 1]))) for g in range(len(batches))]
+        draws = self._action_draws(batches, positions, cfg, generator)
+        sums: dict[str, list] = {}  # term -> [sum, count] over the groups
+        for group, group_draws in zip(batches, draws, strict=True):
+            for name, (total, count) in self._loss_sums(group, cfg, group_draws).items():
+                entry = sums.setdefault(name, [0.0, 0])
+                entry[0], entry[1] = entry[0] + total, entry[1] + count
+        means = {name: total / count for name, (total, count) in sums.items()}
+        weights = {"text": cfg.lambda_text, "vlm": cfg.lambda_vlm, "action": cfg.lambda_action,
+                   "keypoints": cfg.lambda_keypoints}  # fmt: skip
+        total = batches[0][B.INPUT_IDS].new_zeros((), dtype=torch.float32)
+        for name, weight in weights.items():
+            if name in means:
+                total = total + weight * means[name]
+        metrics = {(name if name == "keypoints_mse" else f"loss/{name}"): float(value.detach())
+                   for name, value in means.items()}  # fmt: skip
+        metrics["loss"] = float(total.detach())
+        return total, metrics
+
+    def _action_draws(self, batches: list[dict], positions: list[list[int]], cfg: LossConfig,
+                      generator: torch.Generator | None) -> list[dict]:  # fmt: skip
+        """Per group, the random draws of its action samples: {"keep": (n, 1) state-dropout draws or None,
+        "noise": (eps, t)}, made once for the action samples of every group in sample order."""
+        owners = sorted((positions[g][int(j)], g, k) for g, b in enumerate(batches)
+                        for k, j in enumerate(b[B.HAS_ACTION].nonzero().squeeze(1).tolist()))  # fmt: skip
+        n, d = len(owners), cfg.noise_draws
+        device = batches[0][B.INPUT_IDS].device
+        keep = None
+        if n and self.config.head.use_state_token and self.training and cfg.state_dropout > 0:
+            draw_device = generator.device if generator is not None else device
+            keep = torch.rand(n, 1, generator=generator, device=draw_device).to(device)
+        noise, t = self.head.draw(n, d, generator, device) if n else (None, None)
+        out = []
+        rank = {(g, k): i for i, (_, g, k) in enumerate(owners)}  # a group's k-th action sample -> its draw
+        for g, b in enumerate(batches):
+            rows = [rank[(g, k)] for k in range(int(b[B.HAS_ACTION].sum()))]  # in the group's own row order
+            if not rows:
+                out.append({})
+                continue
+            index = torch.tensor(rows, device=device)
+            draw_rows = (index[:, None] * d + torch.arange(d, device=device)).reshape(-1)
+            out.append({"keep": None if keep is None else keep[index],
+                        "noise": (noise[draw_rows], t[draw_rows])})  # fmt: skip
+        return out
+
+    def _loss_sums(self, batch: dict, cfg: LossConfig, draws: dict) -> dict[str, tuple[torch.Tensor, int]]:
+        """Each loss term of one batch as (sum, count): its mean is sum / count, and the sums of several
+        groups add up to those of their union. Terms: text and vlm (next-token cross-entropy per supervised
+        token), action (flow matching per sample; action/navi and action/mani for the metrics), keypoints
+        (KL per map) and keypoints_mse (per coordinate)."""
         hidden, _ = self.encode(batch)
-        metrics: dict[str, float] = {}
-        total = hidden.new_zeros(())
+        out: dict[str, tuple[torch.Tensor, int]] = {}
 
         # Text: next-token cross-entropy where labels are set (label at i is predicted from position i-1).
         labels = batch[B.LABELS][:, 1:]
@@ -159,11 +222,9 @@ class OneVLA(nn.Module):
             logits = self.vlm.lm_head(hidden[:, :-1][supervised])
             ce = F.cross_entropy(logits.float(), labels[supervised], reduction="none")
             is_vqa = batch[B.IS_VQA][:, None].expand_as(labels)[supervised]
-            for name, select, weight in (("text", ~is_vqa, cfg.lambda_text), ("vlm", is_vqa, cfg.lambda_vlm)):
+            for name, select in (("text", ~is_vqa), ("vlm", is_vqa)):
                 if select.any():
-                    term = ce[select].mean()
-                    total = total + weight * term
-                    metrics[f"loss/{name}"] = float(term.detach())
+                    out[name] = (ce[select].sum(), int(select.sum()))
 
         # Actions: flow matching on the samples that carry a chunk.
         has_action = batch[B.HAS_ACTION]
@@ -175,34 +236,29 @@ class OneVLA(nn.Module):
             if not cfg.supervise_padded_chunk:
                 weights = weights * batch[B.CHUNK_MASK][idx][:, :, None]
             state = batch[B.STATE][idx] if self.config.head.use_state_token else None
-            if state is not None and self.training and cfg.state_dropout > 0:
-                draw_device = generator.device if generator is not None else state.device
-                keep = torch.rand(state.shape[0], 1, generator=generator, device=draw_device)
-                state = state * (keep >= cfg.state_dropout).to(state.device, state.dtype)
+            if state is not None and draws.get("keep") is not None:
+                state = state * (draws["keep"] >= cfg.state_dropout).to(state.device, state.dtype)
             actions = batch[B.ACTIONS][idx]
-            per_sample = self.head.loss(actions, weights, ctx, state, cfg.noise_draws, generator)
-            term = per_sample.mean()
-            total = total + cfg.lambda_action * term
-            metrics["loss/action"] = float(term.detach())
+            per_sample = self.head.loss(actions, weights, ctx, state, cfg.noise_draws, draws=draws["noise"])
+            out["action"] = (per_sample.sum(), len(idx))
             for task, select in (("navi", task_is_nav), ("mani", ~task_is_nav)):
                 if select.any():
-                    metrics[f"loss/action/{task}"] = float(per_sample[select].mean().detach())
+                    out[f"action/{task}"] = (per_sample[select].sum().detach(), int(select.sum()))
         has_keypoints = batch[B.HAS_KEYPOINTS]
         if self.keypoint_head is not None and cfg.lambda_keypoints > 0 and has_keypoints.any():
             idx = has_keypoints.nonzero().squeeze(1)
             log_p, centres = self._keypoint_maps(hidden[idx], batch[B.INPUT_IDS][idx])  # (n, cells, K/2)
             target = keypoint_target(batch[B.KEYPOINTS][idx], centres)
-            term = (target * (target.clamp_min(1e-12).log() - log_p.float())).sum(1).mean()  # KL per map
-            total = total + cfg.lambda_keypoints * term
-            metrics["loss/keypoints"] = float(term.detach())
+            kl = (target * (target.clamp_min(1e-12).log() - log_p.float())).sum(1)  # KL per map (n, K/2)
+            out["keypoints"] = (kl.sum(), kl.numel())
             pred = self._keypoints_from_maps(log_p.detach(), centres)
-            metrics["keypoints_mse"] = float(F.mse_loss(pred, batch[B.KEYPOINTS][idx]))
-        metrics["loss"] = float(total.detach())
-        return total, metrics
+            err = (pred - batch[B.KEYPOINTS][idx]).square()
+            out["keypoints_mse"] = (err.sum().detach(), err.numel())
+        return out
 
-    def forward(self, batch: dict, loss: LossConfig | None = None, generator: torch.Generator | None = None):
+    def forward(self, batch, loss=None, generator=None, positions=None):
         """`compute_loss`, so that DistributedDataParallel (which calls forward) wraps the training verb."""
-        return self.compute_loss(batch, loss, generator)
+        return self.compute_loss(batch, loss, generator, positions)
 
     # --- inference ----------------------------------------------------------------------------------------
     def _noise_generator(self, seed: int | None) -> torch.Generator | None:

@@ -343,6 +343,21 @@ class OneVLAProcessor:
         batch.update(self._state_and_actions(samples))
         return batch
 
+    def groups(self, samples: list[Sample], max_groups: int, min_size: int = 4) -> list[tuple[list, dict]]:
+        """The batch of `samples` as up to `max_groups` batches of samples of similar length, each padded to
+        its own longest sequence: [(positions of its samples in `samples`, batch)], for
+        `OneVLA.compute_loss`, which gives them the one batch's loss. A mixed batch pads a 72-token
+        manipulation sample to a 300-token RxR one; grouped, the model computes about the tokens that are
+        there. The lengths come from one pass of the processor over all samples (about 9 ms per 32 on the
+        fast path, under 1 % of a training step); groups hold at least `min_size` samples, and one group
+        (nothing to gain, or `max_groups` 1) is that first batch itself."""
+        whole = self(samples)
+        lengths = whole[B.ATTENTION_MASK].sum(1).tolist()
+        parts = partition_by_length(lengths, max_groups, min_size)
+        if len(parts) == 1:
+            return [(list(range(len(samples))), whole)]
+        return [(part, self([samples[i] for i in part])) for part in parts]
+
     def _state_and_actions(self, samples: list[Sample]) -> dict[str, torch.Tensor]:
         head = self.config.head
         n, horizon, dim = len(samples), head.horizon, head.action_dim
@@ -413,6 +428,37 @@ def _check_normalizer_dims(normalizer: Normalizer, config: OneVLAConfig, path: P
             f"the config has head.action_dim {head.action_dim}, head.state_dim {head.state_dim} and "
             f"layout.delta_dims {tuple(layout.delta_dims)}: the files come from different models"
         )
+
+
+def partition_by_length(lengths: list[int], max_groups: int, min_size: int = 1) -> list[list[int]]:
+    """Positions 0..n-1 split into at most `max_groups` groups of at least `min_size` (unless n is
+    smaller), minimising the padded tokens sum(len(group) * longest in group): the positions sorted by
+    length, cut where a dynamic programme over the sorted order finds it cheapest. Each group is in
+    ascending length (ties in position order)."""
+    n = len(lengths)
+    order = sorted(range(n), key=lambda i: (lengths[i], i))
+    sorted_lengths = [lengths[i] for i in order]
+    k_max = max(1, min(max_groups, n // max(min_size, 1)))
+    inf = float("inf")
+    # best[k][j]: least cost of the first j sorted samples in k groups; cut[k][j]: where the last group starts
+    best = [[inf] * (n + 1) for _ in range(k_max + 1)]
+    cut = [[0] * (n + 1) for _ in range(k_max + 1)]
+    best[0][0] = 0
+    for k in range(1, k_max + 1):
+        for j in range(1, n + 1):
+            for i in range(k - 1, j):
+                if j - i < min(min_size, n) or best[k - 1][i] == inf:
+                    continue
+                cost = best[k - 1][i] + (j - i) * sorted_lengths[j - 1]
+                if cost < best[k][j]:
+                    best[k][j], cut[k][j] = cost, i
+    k = min(range(1, k_max + 1), key=lambda k: (best[k][n], k))  # the fewest groups among the cheapest
+    groups, j = [], n
+    while k > 0:
+        i = cut[k][j]
+        groups.append(order[i:j])
+        j, k = i, k - 1
+    return groups[::-1]
 
 
 def build_qwen_processor(config: OneVLAConfig):

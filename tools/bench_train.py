@@ -25,8 +25,9 @@ draws them (`TrainData.sample`: decoding, +-4 px shifts):
   (no products) is in neither side. Raw: the step's FLOPs, seconds, the replay's seconds, and the
   products' share of the step's FLOPs (the rest are the CNN tower's convolutions).
 - `train_speedup_mani` and `train_speedup_mixed` (goal >= 1.5): samples/s of the default training step
-  (the processor's fast path, the frame cache on) over samples/s of the reference step (`fast=False`, the
-  per-sample Qwen processor; the frame cache off: every image decoded at every draw), for a manipulation
+  (the processor's fast path, the frame cache on, the batch in `length_groups` groups of similar length)
+  over samples/s of the reference step (`fast=False`, the per-sample Qwen processor; the frame cache off:
+  every image decoded at every draw; one batch padded to its longest sample), for a manipulation
   batch and a 6:4 navigation:manipulation batch. A step is the trainer's: draw the batch's samples, run the
   processor, forward, backward, clip, AdamW, EMA. One model serves both paths (the processor's `fast` is
   switched), each path draws from its own `TrainData` the same samples in the same order, so both steps of
@@ -162,10 +163,11 @@ class _Trainer:
         self.optimizer = make_optimizer(self.model, rates, recipe.weight_decay)
         self.ema = EMA(self.model, recipe.ema_decay)
         self.grad_clip = recipe.grad_clip
+        self.length_groups = recipe.length_groups
         self.steps = 0
 
-    def forward_backward(self, batch: dict) -> None:
-        loss, _ = self.model(batch, self.config.loss, torch.Generator().manual_seed(self.steps))
+    def forward_backward(self, batch: dict | list[dict], positions: list | None = None) -> None:
+        loss, _ = self.model(batch, self.config.loss, torch.Generator().manual_seed(self.steps), positions)
         loss.backward()
 
     def update(self) -> None:
@@ -270,27 +272,35 @@ def _speedup_pairs(trainer: "_Trainer", name: str, mix, roots: dict, steps: int,
         paths[path] = (sources, fast)
         _warm(sources, processor if fast else None, batch)
 
-    def step(path: str, k: int) -> tuple[list[float], dict]:
-        """Seconds of the whole step and of its phases (draw, processor, model and update), and its batch."""
+    def step(path: str, k: int) -> tuple[list[float], list]:
+        """Seconds of the whole step and of its phases (draw, processor, model and update), and its
+        samples. The default path groups the batch by length as the trainer does (`length_groups`)."""
         sources, fast = paths[path]
         t0 = time.perf_counter()
         samples = _draw(sources, mix, k, batch)
         t1 = time.perf_counter()
         processor.fast = fast
-        prepared = processor(samples)
+        if fast:
+            groups = processor.groups(samples, trainer.length_groups)
+            prepared, positions = [b for _, b in groups], [p for p, _ in groups]
+        else:
+            prepared, positions = processor(samples), None
         t2 = time.perf_counter()
-        trainer.forward_backward(prepared)
+        trainer.forward_backward(prepared, positions)
         trainer.update()
         t3 = time.perf_counter()
-        return [t3 - t0, t1 - t0, t2 - t1, t3 - t2], prepared
+        return [t3 - t0, t1 - t0, t2 - t1, t3 - t2], samples
 
     times: dict[str, list[float]] = {f"{path}{phase}": [] for path in paths for phase in PHASES}
     try:
         for k in range(PERF_WARMUP + steps):
             order = ("reference", "fast") if k % 2 == 0 else ("fast", "reference")
             done = {path: step(path, k) for path in order}
-            if k == 0:  # the same samples through both paths: the same batch, bit for bit
-                a, b = done["reference"][1], done["fast"][1]
+            if k == 0:  # the same samples through both paths, and both processors make the same batch of them
+                processor.fast = False
+                a = processor(done["reference"][1])
+                processor.fast = True
+                b = processor(done["fast"][1])
                 if a.keys() != b.keys() or not all(torch.equal(a[key], b[key]) for key in a):
                     raise RuntimeError(f"{name}: the reference and the fast path made different batches")
             if k >= PERF_WARMUP:

@@ -41,6 +41,9 @@ class TrainConfig:
     tasks: str = "both"  # both | navi | mani: which embodied tasks train (the single-task ablation)
     batch_size: int | None = None  # global batch (all ranks and accumulation steps together)
     grad_accum: int = 1  # micro-batches per rank per step
+    # Each micro-batch runs as up to this many groups of samples of similar length, each padded to its own
+    # longest (OneVLAProcessor.groups; the loss is the whole micro-batch's). 1: one padded batch.
+    length_groups: int = 3
     lr_language_model: float | None = None  # AdamW rate of the Qwen2.5-VL language model (and tied lm_head)
     lr_merger: float | None = None  # the vision-language merger (Qwen's patch merger; the CNN's projection)
     lr_vision: float | None = None  # the vision tower (ViT blocks or the CNN's convolutions)
@@ -91,7 +94,7 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value <= 0:
                 raise ConfigError(f"{name} must be positive; got {value}")
-        for name in ("grad_accum", "log_every", "val_batches"):
+        for name in ("grad_accum", "length_groups", "log_every", "val_batches"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive; got {getattr(self, name)}")
         for name in ("lr_language_model", "lr_merger", "lr_vision", "lr_head", "warmup_steps", "ema_decay",

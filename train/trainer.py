@@ -298,11 +298,13 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
         for a in range(config.grad_accum):
             index = dist.rank * config.grad_accum + a  # this micro-batch's place in the global batch
             micro = shard(samples, a, config.grad_accum)
-            batch = {k: v.to(device) for k, v in model.processor(micro).items()}
+            groups = model.processor.groups(micro, config.length_groups)
+            batches = [{k: v.to(device) for k, v in batch.items()} for _, batch in groups]
+            positions = [part for part, _ in groups]
             generator = torch.Generator(device=device).manual_seed(_step_seed(config.seed, step, index))
             sync = net.no_sync() if dist.world > 1 and a < config.grad_accum - 1 else nullcontext()
             with sync, autocast:
-                loss, metrics = net(batch, loss_cfg, generator)
+                loss, metrics = net(batches, loss_cfg, generator, positions)
                 (loss / config.grad_accum).backward()
             for i, term in enumerate(TERMS):
                 if term in metrics:

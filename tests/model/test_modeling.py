@@ -183,9 +183,9 @@ def test_state_dropout_blanks_whole_samples_in_training_only(monkeypatch):
     batch = model.processor([mani_sample(i) for i in range(16)])
     seen, original = [], model.head.loss
 
-    def recording(actions, weights, ctx, state, *rest):
+    def recording(actions, weights, ctx, state, *rest, **kwargs):
         seen.append(state)
-        return original(actions, weights, ctx, state, *rest)
+        return original(actions, weights, ctx, state, *rest, **kwargs)
 
     monkeypatch.setattr(model.head, "loss", recording)
     model.train().compute_loss(batch, generator=torch.Generator().manual_seed(3))
