@@ -1,7 +1,8 @@
 """The trainer's part of `onevla bench`: training throughput, how it scales over two processes, how much
 of the machine a step uses, and what the fast batch path saves.
 
-A small bridge dataset is recorded into a scratch directory (and, for `train_speedup`, a small r2r one);
+A small bridge dataset is recorded into a scratch directory (and, for `train_speedup`, small r2r and rxr
+ones: the demo's navigation mixes both, RxR's instructions being the longest sequences);
 then the tiny preset trains on it under `torchrun` with 1 and then 2 processes, one torch thread each, on
 the same global batch (the 2-process run computes half of every batch per process and DDP averages the
 gradients, gloo on a CPU).
@@ -52,7 +53,8 @@ import torch
 SCALING_GOAL = 1.6
 SKIP = 3  # first steps of each run left out of its rate
 BATCH = 16  # global batch of both runs
-NAV_EPISODES = 2  # r2r episodes recorded for train_speedup's mixed batch
+NAV_EPISODES = 2  # episodes of each navigation suite (r2r, rxr) recorded for train_speedup's mixed batch
+NAV_SUITES = ("r2r", "rxr")
 # train_mfu and train_speedup
 MFU_GOAL = 0.6  # value >= goal is ok
 SPEEDUP_GOAL = 1.5  # value >= goal is ok
@@ -108,25 +110,26 @@ def train_metrics(steps: int, mfu_blocks: int = 0, speedup_steps: int = 0) -> tu
         if mfu_blocks:
             metrics["train_mfu"], raw["mfu"] = train_mfu(data, mfu_blocks)
         if speedup_steps:
-            nav = Path(tmp) / "r2r"
-            generate(GenerateConfig(suite="r2r", episodes=NAV_EPISODES, out=str(nav), progress=False))
-            speedup, raw["speedup"] = train_speedup(data, nav, speedup_steps)
+            nav = [Path(tmp) / suite for suite in NAV_SUITES]
+            for suite, root in zip(NAV_SUITES, nav, strict=True):
+                generate(GenerateConfig(suite=suite, episodes=NAV_EPISODES, out=str(root), progress=False))
+            speedup, raw["speedup"] = train_speedup([data], nav, speedup_steps)
             metrics.update(speedup)
     return metrics, raw
 
 
 # --- train_mfu and train_speedup ----------------------------------------------------------------------------
 class _Source:
-    """One kind's samples as the trainer draws them from one dataset: its `TrainData` and its data order."""
+    """One kind's samples as the trainer draws them from datasets: their `TrainData` and its data order."""
 
-    def __init__(self, root: Path, kind: str, mconfig, cache_bytes: int):
+    def __init__(self, roots: list[Path], kind: str, mconfig, cache_bytes: int):
         from onevla.tools.bench_model import trainer_config
         from onevla.train.data import OrderState, TrainData
 
         recipe = trainer_config(PERF_PRESET)
         self.kind = kind
         self.augment_px = recipe.augment_px
-        self.data = TrainData([root], mconfig, recipe.val_episodes, PERF_SEED, frame_cache_bytes=cache_bytes)
+        self.data = TrainData(roots, mconfig, recipe.val_episodes, PERF_SEED, frame_cache_bytes=cache_bytes)
         self.order = OrderState(PERF_SEED, {kind: self.data.size("train", kind)})
 
     def sample(self, item: int, rng: np.random.Generator):
@@ -198,7 +201,7 @@ def _train_mfu(bridge: Path, blocks: int, batch: int) -> tuple[dict, dict]:
 
     trainer = _Trainer()
     model = trainer.model
-    source = _Source(bridge, "mani", trainer.config, FRAME_CACHE_BYTES)
+    source = _Source([bridge], "mani", trainer.config, FRAME_CACHE_BYTES)
     prepared = model.processor(_draw({"mani": source}, Mix(mani=1.0), 0, batch))
     report = count(lambda: trainer.forward_backward(prepared))
     model.zero_grad(set_to_none=True)
@@ -233,12 +236,14 @@ def _train_mfu(bridge: Path, blocks: int, batch: int) -> tuple[dict, dict]:
     return metric, raw
 
 
-def train_speedup(mani: Path, nav: Path, steps: int, batch: int = PERF_BATCH) -> tuple[dict, dict]:
+def train_speedup(
+    mani: list[Path], nav: list[Path], steps: int, batch: int = PERF_BATCH
+) -> tuple[dict, dict]:
     """(metrics `train_speedup_mani` and `train_speedup_mixed`, raw) over `steps` timed pairs each."""
     return _one_thread(lambda: _train_speedup(mani, nav, steps, batch))
 
 
-def _train_speedup(mani: Path, nav: Path, steps: int, batch: int) -> tuple[dict, dict]:
+def _train_speedup(mani: list[Path], nav: list[Path], steps: int, batch: int) -> tuple[dict, dict]:
     from onevla.train.data import Mix
 
     trainer = _Trainer()

@@ -163,15 +163,15 @@ def test_cpu_attention_is_counted_as_its_batched_products():
 
 @pytest.fixture(scope="module")
 def train_data(tmp_path_factory):
-    """A manipulation and a navigation-shaped dataset, 4 episodes of 6 frames each (the trainer tests')."""
+    """[a manipulation dataset], [a navigation-shaped one], 4 episodes of 6 frames each."""
     root = tmp_path_factory.mktemp("bench_data")
     write_dataset(root / "mani", [6] * 4, "mani", seed=0)
     write_dataset(root / "navi", [6] * 4, "navi", seed=10)
-    return root / "mani", root / "navi"
+    return [root / "mani"], [root / "navi"]
 
 
 def test_train_mfu_compares_a_training_step_with_its_bare_matmuls(train_data):
-    metric, raw = bench_train.train_mfu(train_data[0], blocks=1, batch=2)
+    metric, raw = bench_train.train_mfu(train_data[0][0], blocks=1, batch=2)
     _assert_ratio_metric(metric, 0.6)
     assert raw["step_flops"] > raw["matmul_flops"] > 0  # the CNN tower's convolutions are not products
     assert raw["matmul_share"] == pytest.approx(raw["matmul_flops"] / raw["step_flops"])
