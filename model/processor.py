@@ -58,6 +58,10 @@ PROCESSOR_DIR = "processor"  # in a checkpoint directory
 # bound only keeps a stream of free-form questions from growing the cache without end.
 PROMPT_CACHE_SIZE = 4096
 
+# What one more group costs, in tokens: measured 5-20 ms per extra forward and backward of the tiny preset
+# on one thread, beside 0.8 s for 16 manipulation samples of 72 tokens (about 0.7 ms a token).
+GROUP_OVERHEAD_TOKENS = 16
+
 
 @dataclass
 class Sample:
@@ -349,11 +353,12 @@ class OneVLAProcessor:
         `OneVLA.compute_loss`, which gives them the one batch's loss. A mixed batch pads a 72-token
         manipulation sample to a 300-token RxR one; grouped, the model computes about the tokens that are
         there. The lengths come from one pass of the processor over all samples (about 9 ms per 32 on the
-        fast path, under 1 % of a training step); groups hold at least `min_size` samples, and one group
-        (nothing to gain, or `max_groups` 1) is that first batch itself."""
+        fast path, under 1 % of a training step); groups hold at least `min_size` samples, a split must save
+        more padded tokens than the group costs (`GROUP_OVERHEAD_TOKENS`), and one group (nothing to gain,
+        or `max_groups` 1) is that first batch itself."""
         whole = self(samples)
         lengths = whole[B.ATTENTION_MASK].sum(1).tolist()
-        parts = partition_by_length(lengths, max_groups, min_size)
+        parts = partition_by_length(lengths, max_groups, min_size, GROUP_OVERHEAD_TOKENS)
         if len(parts) == 1:
             return [(list(range(len(samples))), whole)]
         return [(part, self([samples[i] for i in part])) for part in parts]
@@ -430,11 +435,12 @@ def _check_normalizer_dims(normalizer: Normalizer, config: OneVLAConfig, path: P
         )
 
 
-def partition_by_length(lengths: list[int], max_groups: int, min_size: int = 1) -> list[list[int]]:
+def partition_by_length(lengths: list, max_groups: int, min_size: int = 1, overhead: int = 0) -> list[list]:
     """Positions 0..n-1 split into at most `max_groups` groups of at least `min_size` (unless n is
-    smaller), minimising the padded tokens sum(len(group) * longest in group): the positions sorted by
-    length, cut where a dynamic programme over the sorted order finds it cheapest. Each group is in
-    ascending length (ties in position order)."""
+    smaller), minimising the padded tokens sum(len(group) * longest in group) plus `overhead` tokens per
+    group (what one more forward pass costs): the positions sorted by length, cut where a dynamic
+    programme over the sorted order finds it cheapest. Each group is in ascending length (ties in position
+    order)."""
     n = len(lengths)
     order = sorted(range(n), key=lambda i: (lengths[i], i))
     sorted_lengths = [lengths[i] for i in order]
@@ -449,7 +455,7 @@ def partition_by_length(lengths: list[int], max_groups: int, min_size: int = 1) 
             for i in range(k - 1, j):
                 if j - i < min(min_size, n) or best[k - 1][i] == inf:
                     continue
-                cost = best[k - 1][i] + (j - i) * sorted_lengths[j - 1]
+                cost = best[k - 1][i] + (j - i) * sorted_lengths[j - 1] + overhead
                 if cost < best[k][j]:
                     best[k][j], cut[k][j] = cost, i
     k = min(range(1, k_max + 1), key=lambda k: (best[k][n], k))  # the fewest groups among the cheapest

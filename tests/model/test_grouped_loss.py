@@ -85,13 +85,16 @@ def test_one_group_is_the_whole_batch_itself():
     assert all(torch.equal(batch[k], v) for k, v in model.processor(samples).items())
 
 
-def test_partition_minimises_padded_tokens_within_its_bounds():
+def test_partition_minimises_padded_tokens_and_group_costs_within_its_bounds():
     lengths = [72] * 13 + [183] * 10 + [300] * 9
     parts = partition_by_length(lengths, 3, 4)
     assert [sorted({lengths[i] for i in p}) for p in parts] == [[72], [183], [300]]
     assert partition_by_length(lengths, 1, 4) == [list(range(32))]
     assert partition_by_length([5, 1, 3, 2, 9, 9, 1, 1], 2, 2) == [[1, 6, 7, 3, 2], [0, 4, 5]]  # cost 15 + 27
     assert partition_by_length([7, 7, 7], 3, 4) == [[0, 1, 2]]  # too few samples for two groups of 4
+    close = [72] * 8 + [74] * 8  # a split saves 16 padded tokens: worth it only if a group costs less
+    assert len(partition_by_length(close, 2, 4)) == 2
+    assert len(partition_by_length(close, 2, 4, overhead=16)) == 1  # a tie: the fewest groups
     rng = np.random.default_rng(0)
     for _ in range(20):  # never worse than one group, never a group below min_size
         lengths = rng.integers(50, 300, int(rng.integers(8, 40))).tolist()
