@@ -38,7 +38,9 @@ class TrainConfig:
     steps: int | None = None  # total optimiser steps over all stages
     resume: bool = False  # continue the run in `out` from its last complete checkpoint
     single_stage: bool = False  # all steps on the final stage's mix (the paper's ablation)
-    tasks: str = "both"  # both | navi | mani: which embodied tasks train (the single-task ablation)
+    # both | navi | mani: which embodied tasks train (mani or navi alone: the single-task ablation); None:
+    # the tasks the --data datasets hold (both when there are manipulation and navigation datasets).
+    tasks: str | None = None
     batch_size: int | None = None  # global batch (all ranks and accumulation steps together)
     grad_accum: int = 1  # micro-batches per rank per step
     # Each micro-batch runs as up to this many groups of samples of similar length, each padded to its own
@@ -86,7 +88,7 @@ class TrainConfig:
         outdir.check_kind(self.out, "training run")
         if self.preset not in PRESETS:
             raise ConfigError(f"preset must be one of {', '.join(PRESETS)}; got {self.preset!r}")
-        if self.tasks not in TASK_CHOICES:
+        if self.tasks is not None and self.tasks not in TASK_CHOICES:
             raise ConfigError(f"tasks must be one of {', '.join(TASK_CHOICES)}; got {self.tasks!r}")
         if self.device not in DEVICES:
             raise ConfigError(f"device must be one of {', '.join(DEVICES)}; got {self.device!r}")
@@ -173,14 +175,21 @@ class Stage:
     lambda_vlm: float  # weight of L_vlm
 
 
+def tasks_held(task_types: list[str]) -> str:
+    """The `tasks` value that trains every task type in `task_types` (the datasets' types)."""
+    held = set(task_types)
+    return "both" if len(held) > 1 else held.pop()
+
+
 def stages(config: TrainConfig, lambda_text: float = 0.1, lambda_vlm: float = 0.1) -> list[Stage]:
     """The curriculum of a resolved config: three stages (or one with `single_stage`), steps summing to
     `config.steps`. Stage 2 adds navigation and stage 3 chain-of-thought; with `tasks=mani` stage 2 has the
     first stage's mix (there is nothing to add), with `tasks=navi` stage 1 trains navigation + VQA."""
     total = config.steps
-    nav = {"both": config.nav_share, "navi": 1.0, "mani": 0.0}[config.tasks]
+    tasks = config.tasks or "both"  # None: the trainer sets it from the datasets before it calls this
+    nav = {"both": config.nav_share, "navi": 1.0, "mani": 0.0}[tasks]
     embodied = 1 - config.vqa_share
-    first_nav = 1.0 if config.tasks == "navi" else 0.0
+    first_nav = 1.0 if tasks == "navi" else 0.0
     mix1 = Mix(mani=embodied * (1 - first_nav), navi=embodied * first_nav, vqa=config.vqa_share)
     mix2 = Mix(mani=embodied * (1 - nav), navi=embodied * nav, vqa=config.vqa_share)
     if config.single_stage:

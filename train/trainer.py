@@ -33,7 +33,7 @@ from onevla import outdir
 from onevla.errors import CheckpointError, ConfigError
 from onevla.sim.data import schema as S
 from onevla.train import checkpoint as ckpt
-from onevla.train.config import TrainConfig, stage_at, stages
+from onevla.train.config import TrainConfig, stage_at, stages, tasks_held
 from onevla.train.data import (
     RECORDED_SETTINGS,
     OrderState,
@@ -209,10 +209,18 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
     mconfig = model_config(config)
     data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed,
                      frame_cache_bytes=config.frame_cache_mb << 20)  # fmt: skip
+    if config.tasks is None:  # what the datasets hold (recorded so in train_config.json)
+        config = dataclasses.replace(config, tasks=tasks_held(data.task_types))
     plan = stages(config)
     available = {k: data.size("train", k) for k in ("mani", "navi", "vqa")}
     for stage in plan:  # a stage that asks for a kind the data lacks fails now, not hours in
-        draw_kinds(config.seed, 0, 1, stage.mix, available)
+        try:
+            draw_kinds(config.seed, 0, 1, stage.mix, available)
+        except ConfigError as exc:
+            held = ", ".join(sorted(set(data.task_types)))
+            raise ConfigError(f"--tasks {config.tasks} trains a task the datasets do not hold (they hold "
+                              f"{held}): leave --tasks out to train what they hold, or add datasets ({exc})"
+                              ) from None  # fmt: skip
     fingerprints = [dataset_fingerprint(root) for root in config.data]
     described = data.describe()
     trained = trained_record(plan, described)

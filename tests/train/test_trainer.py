@@ -106,8 +106,19 @@ def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
     }  # fmt: skip
 
 
+def test_tasks_default_to_what_the_datasets_hold_and_a_task_they_lack_is_named(datasets, tmp_path):
+    train(train_config(datasets[:1], tmp_path / "mani", steps=1))  # Bridge data alone, no --tasks
+    assert json.loads((tmp_path / "mani" / "train_config.json").read_text())["tasks"] == "mani"
+    train(train_config(datasets, tmp_path / "both", steps=1))
+    assert json.loads((tmp_path / "both" / "train_config.json").read_text())["tasks"] == "both"
+    with pytest.raises(
+        ConfigError, match=r"--tasks navi trains a task the datasets do not hold \(they hold mani\)"
+    ):
+        train(train_config(datasets[:1], tmp_path / "navi", steps=1, tasks="navi"))
+
+
 def test_single_stage_and_single_task_ablations(datasets):
-    base = train_config(datasets, "unused", steps=10)
+    base = train_config(datasets, "unused", steps=10, tasks="both")
     single = stages(dataclasses.replace(base, single_stage=True).resolved())
     assert len(single) == 1 and single[0].steps == 10 and single[0].mix.navi > 0 and single[0].cot_prob > 0
     mani_only = stages(dataclasses.replace(base, tasks="mani").resolved())
@@ -117,7 +128,7 @@ def test_single_stage_and_single_task_ablations(datasets):
 
 
 def test_stage_names_say_what_each_stage_trains(datasets):
-    base = train_config(datasets, "unused", steps=10)
+    base = train_config(datasets, "unused", steps=10, tasks="both")
     names = {tasks: [s.name for s in stages(dataclasses.replace(base, tasks=tasks).resolved())]
              for tasks in ("both", "navi", "mani")}  # fmt: skip
     assert names["both"] == ["1-mani+vqa", "2-mani+navi+vqa", "3-mani+navi+vqa+cot"]
