@@ -51,7 +51,6 @@ class RemotePolicy:
         self._actions: list[np.ndarray] = []  # the actions they got
         self.texts: list[str] = []
         self.bytes_sent = self.calls = 0
-        self.server_infer_ms = 0.0  # summed over calls (server-side time in the policy)
 
     # --- connection ---------------------------------------------------------------------------------------
     def _connect(self) -> dict:
@@ -149,7 +148,6 @@ class RemotePolicy:
             self.texts.append(str(reply[wire.TEXT]))
         self.calls += 1
         self.bytes_sent += len(data)
-        self.server_infer_ms += float(reply.get(wire.TIMING, {}).get("infer_ms", 0.0))
         return action
 
     def info(self) -> dict:

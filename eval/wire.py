@@ -41,13 +41,14 @@ ERROR_PREFIX = "error: "
 
 _ARRAY, _GENERIC = b"__ndarray__", b"__npgeneric__"
 _DTYPE_KINDS = "biufUS"  # bool, int, uint, float, unicode and byte strings: nothing that needs pickle
+_KINDS_TEXT = "bool, integer, float or string"
 MAX_IMAGE_SIDE = 4096  # [px]
 MAX_INSTRUCTION_CHARS = 10_000
 
 
 def _pack_default(obj):
     if isinstance(obj, np.ndarray | np.generic) and obj.dtype.kind not in _DTYPE_KINDS:
-        raise ProtocolError(f"cannot send an array of dtype {obj.dtype}; send {_kinds_text()} arrays")
+        raise ProtocolError(f"cannot send an array of dtype {obj.dtype}; send {_KINDS_TEXT} arrays")
     if isinstance(obj, np.ndarray):
         obj = np.ascontiguousarray(obj)
         return {_ARRAY: True, b"data": obj.tobytes(), b"dtype": obj.dtype.str, b"shape": list(obj.shape)}
@@ -61,10 +62,6 @@ def packb(message) -> bytes:
     return msgpack.packb(message, default=_pack_default, use_bin_type=True)
 
 
-def _kinds_text() -> str:
-    return "bool, integer, float or string"
-
-
 def _dtype(value) -> np.dtype:
     text = value.decode() if isinstance(value, bytes) else value
     if not isinstance(text, str):
@@ -74,7 +71,7 @@ def _dtype(value) -> np.dtype:
     except TypeError as exc:
         raise ProtocolError(f"an array's dtype {text!r} is not a numpy dtype: {exc}") from None
     if dtype.kind not in _DTYPE_KINDS or dtype.fields is not None or dtype.subdtype is not None:
-        raise ProtocolError(f"an array's dtype must be {_kinds_text()}; got {text!r} (never objects)")
+        raise ProtocolError(f"an array's dtype must be {_KINDS_TEXT}; got {text!r} (never objects)")
     return dtype
 
 
