@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from onevla.errors import ConfigError
-from onevla.sim.data.generate import GenerateConfig, generate, record_episode
+from onevla.sim.recording.generate import GenerateConfig, generate, record_episode
 
 _POLICIES: dict[str, object] = {}  # per worker process: the policy spec -> its loaded CheckpointPolicy
 _MIX_STREAM = 4099  # tag of the per-episode generator that picks who drives

@@ -18,7 +18,7 @@ from onevla.eval.policies import POLICY_FORMS, is_valid_policy, load_policies, p
 from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.processes import stop_on_sigterm
 from onevla.sim import contracts as C
-from onevla.sim.layouts import N_BENCHMARK
+from onevla.sim.bridge.layouts import N_BENCHMARK
 from onevla.sim.suites import SUITES, get_suite
 
 

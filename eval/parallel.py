@@ -102,8 +102,8 @@ def write_media(out: Path, env, item: Item, states: list) -> None:
     navigation page adds the house from above, the paths and the egocentric frames)."""
     import numpy as np
 
-    from onevla.sim.meshcat_nav import export_episode
     from onevla.sim.suites import task_name
+    from onevla.sim.viewer.nav import export_episode
 
     label = item.policy.replace(":", "_").replace("/", "_")
     path = out / "media" / label / f"{task_name(item.env_id)}-seed{item.seed}.html"

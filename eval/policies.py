@@ -18,7 +18,7 @@ from onevla.errors import ConfigError, EvalError, OneVLAError
 from onevla.eval.remote import FORM as REMOTE_FORM
 from onevla.eval.remote import remote_url
 from onevla.sim import contracts as C
-from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
+from onevla.sim.bridge.expert import BridgeExpert, ExpertConfig
 from onevla.sim.suites import SUITES, suite_of
 
 

@@ -123,8 +123,8 @@ SUCCESS_WEIGHTED_KEYS = (INFO_SPL, INFO_SDTW)  # 0 in a failed episode's result 
 # --- Evaluation protocols (docs/protocols.md) ------------------------------------------------------------
 # Manipulation: what an episode's cap, grasp test and success reference point are. "onevla": the OneVLA
 # release's 120-step cap for every task, a grasp is both fingers touching the source, the success rule on
-# body origins. "simpler": SimplerEnv's cap of each task (a field of the task, sim/tasks/), its WidowX impulse
-# grasp test, the success rule on centres of mass. Navigation has one protocol, VLN-CE's.
+# body origins. "simpler": SimplerEnv's cap of each task (a field of the task, sim/bridge/tasks/), its WidowX
+# impulse grasp test, the success rule on centres of mass. Navigation has one protocol, VLN-CE's.
 PROTOCOL_ONEVLA = "onevla"
 PROTOCOL_SIMPLER = "simpler"
 PROTOCOL_VLN_CE = "vln-ce"
@@ -140,10 +140,10 @@ PROTOCOL_RULES = {  # protocol -> its grasp test and reference point in words (t
 # of the geometry it was built with under SCENE_GEOMETRY_VERSION; a description without it is version 1.
 # A dataset of another version than the code's is refused by training and replay and flagged by `onevla
 # data check` (sim/suites.geometry_mismatch): its images and states show other objects than evaluation does.
-# Bump a version with any change of the objects' sizes or shapes (sim/objects.py) or of the houses.
+# Bump a version with any change of the objects' sizes or shapes (sim/bridge/objects.py) or of the houses.
 SCENE_GEOMETRY_VERSION = "geometry_version"
 # 1: this project's first objects (towel 14 cm, plate 16 cm, basket plane 14 x 12 cm, a flat spoon, ...);
-# 2: SimplerEnv's Bridge sizes (sim/objects.py, docs/protocols.md).
+# 2: SimplerEnv's Bridge sizes (sim/bridge/objects.py, docs/protocols.md).
 BRIDGE_GEOMETRY_VERSION = 2
 NAV_GEOMETRY_VERSION = 1
 

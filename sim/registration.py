@@ -10,10 +10,10 @@ import dataclasses
 import difflib
 
 from onevla.errors import ConfigError
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.tasks import TASKS
 
-BRIDGE_ENTRY_POINT = "onevla.sim.bridge_env:BridgeEnv"
-NAV_ENTRY_POINT = "onevla.sim.nav.nav_env:NavEnv"
+BRIDGE_ENTRY_POINT = "onevla.sim.bridge.env:BridgeEnv"
+NAV_ENTRY_POINT = "onevla.sim.nav.env:NavEnv"
 # Navigation: one env per instruction style; split and turn angle are keyword options.
 NAV_ENV_IDS = {"OneVLA/Nav-R2R-v0": "r2r", "OneVLA/Nav-RxR-v0": "rxr"}  # env id -> style
 

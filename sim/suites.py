@@ -80,13 +80,13 @@ def task_name(env_id: str) -> str:
 
 
 def _bridge_expert(env, noise_pos: float, noise_rot: float, p_random: float = 0.0):
-    from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
+    from onevla.sim.bridge.expert import BridgeExpert, ExpertConfig
 
     return BridgeExpert(env, ExpertConfig(noise_pos=noise_pos, noise_rot=noise_rot))
 
 
 def _check_bridge_kwargs(kwargs: dict):
-    from onevla.sim.bridge_env import BridgeEnvConfig
+    from onevla.sim.bridge.env import BridgeEnvConfig
 
     return env_config(BridgeEnvConfig, kwargs)
 
@@ -104,7 +104,7 @@ def _nav_native(step) -> np.ndarray:
 
 
 def _check_nav_kwargs(kwargs: dict):
-    from onevla.sim.nav.nav_env import NavEnvConfig
+    from onevla.sim.nav.env import NavEnvConfig
 
     return env_config(NavEnvConfig, kwargs)
 

@@ -9,7 +9,7 @@ import pytest
 
 from onevla import outdir
 from onevla.errors import ConfigError
-from onevla.sim.data.generate import GenerateConfig
+from onevla.sim.recording.generate import GenerateConfig
 
 
 @pytest.mark.parametrize("kind", ["file", "eval directory", "training run"])
@@ -25,7 +25,7 @@ def test_generate_out_onto_a_file_or_another_verbs_directory_is_refused(tmp_path
 
 
 def test_a_second_generate_into_a_dataset_in_use_is_refused(tmp_path):
-    from onevla.sim.data.generate import generate
+    from onevla.sim.recording.generate import generate
 
     config = GenerateConfig(episodes=1, tasks=("PutCarrotOnPlate",), out=str(tmp_path / "d"), progress=False)
     with outdir.lock(config.out), pytest.raises(ConfigError, match=r"in use by pid \d+ on "):

@@ -15,7 +15,10 @@ def test_every_package_folder_is_listed_in_pyproject():
             folder = init.parent.relative_to(ROOT).as_posix()
             name = "onevla." + folder.replace("/", ".")
             assert name in setuptools["packages"], f"{folder} is not packaged as {name}"
-            assert mapping.get(name) == folder, f"package-dir must map {name} to {folder}"
+            # setuptools' rule: the longest mapped prefix, then the rest of the name as folders
+            prefix = max((p for p in mapping if name == p or name.startswith(p + ".")), key=len)
+            resolved = "/".join([mapping[prefix], *name[len(prefix) :].split(".")[1:]])
+            assert resolved == folder, f"package-dir resolves {name} to {resolved}, not {folder}"
 
 
 def test_shipped_tokenizer_is_package_data():
@@ -47,5 +50,7 @@ def test_model_never_imports_the_simulator():
 
 def test_sim_never_imports_torch():
     """A user who only wants the environments or the datasets needs no torch."""
-    modules = _imported_after("import onevla.sim.registration, onevla.sim.data.generate, onevla.sim.suites")
+    modules = _imported_after(
+        "import onevla.sim.registration, onevla.sim.recording.generate, onevla.sim.suites"
+    )
     assert "torch" not in modules and "transformers" not in modules

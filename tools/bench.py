@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from onevla.errors import ConfigError
-from onevla.sim.tasks import get_task
+from onevla.sim.bridge.tasks import get_task
 
 GOALS = {"env_step_overhead": 1.05, "render_overhead": 1.1, "ik_ms": 0.15}  # value <= goal is ok
 MIN_GOALS = {"datagen_scaling_2w": 1.8}  # value >= goal is ok
@@ -67,7 +67,7 @@ IK_PASSES = 3  # back-to-back solves of each block's recorded IK problems, for i
 class BenchConfig:
     """Side-by-side timing ratios of the hot paths; the defaults take about 4 minutes on 2 cores."""
 
-    task: str = "PutCarrotOnPlate"  # a name in onevla.sim.tasks.TASKS
+    task: str = "PutCarrotOnPlate"  # a name in onevla.sim.bridge.tasks.TASKS
     image_size: int = 112  # [px] square observation images; a multiple of 28, as for the env
     steps: int = 60  # env steps per measured block, driven by the scripted expert (untimed resets)
     blocks: int = 5  # interleaved repetitions; each metric is the median over blocks
@@ -86,7 +86,7 @@ class BenchConfig:
     nav_steps: int = 240
 
     def __post_init__(self):
-        from onevla.sim.bridge_env import BridgeEnvConfig
+        from onevla.sim.bridge.env import BridgeEnvConfig
 
         BridgeEnvConfig(task=self.task, image_size=self.image_size)  # the env's own checks
         for name in ("steps", "blocks"):
@@ -148,7 +148,7 @@ class _BareStep:
         """Seconds of the step's IK, of its 100 bare substeps and of a bare render of its cameras."""
         import mujoco
 
-        from onevla.sim.bridge_env import SUBSTEPS
+        from onevla.sim.bridge.env import SUBSTEPS
 
         env, ctrl = self.env, self.env.controller
         # The IK problem the step solved: its target (set by apply, unchanged by solve) from the old command.
@@ -230,7 +230,7 @@ def run_bench(config: BenchConfig) -> dict:
     import gymnasium as gym
 
     import onevla.sim.registration  # noqa: F401 (registers the OneVLA env ids)
-    from onevla.sim.bridge_expert import BridgeExpert
+    from onevla.sim.bridge.expert import BridgeExpert
 
     env = gym.make(get_task(config.task).env_id(ROBOT), image_size=config.image_size)
     base = env.unwrapped
@@ -370,8 +370,8 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
     import mujoco
 
     from onevla.sim import contracts as C
+    from onevla.sim.nav.env import CONTROL_DECIMATION, EGO_SCENE_OPTION
     from onevla.sim.nav.expert import NavExpert
-    from onevla.sim.nav.nav_env import CONTROL_DECIMATION, EGO_SCENE_OPTION
 
     env = gym.make(NAV_ENV_ID, image_size=config.image_size, split="val_unseen")
     base = env.unwrapped
@@ -449,7 +449,7 @@ def _datagen(config: BenchConfig) -> dict:
     builds: about a second each) does not decide a short run's ratio; both raw rates are in the JSON."""
     import tempfile
 
-    from onevla.sim.data.generate import GenerateConfig, generate
+    from onevla.sim.recording.generate import GenerateConfig, generate
 
     out: dict[str, list] = {"episodes_per_s": [], "steady_episodes_per_s": [], "seconds": []}
     for workers in (1, 2):

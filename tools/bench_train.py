@@ -88,7 +88,7 @@ def _train(data: Path, out: Path, processes: int, steps: int) -> None:
 def train_metrics(steps: int, mfu_blocks: int = 0, speedup_steps: int = 0) -> tuple[dict, dict]:
     """(metrics, raw) of `steps`-step tiny runs with 1 and 2 processes (0: skipped), `train_mfu` over
     `mfu_blocks` blocks and `train_speedup_*` over `speedup_steps` pairs (0: skipped), on one recording."""
-    from onevla.sim.data.generate import GenerateConfig, generate
+    from onevla.sim.recording.generate import GenerateConfig, generate
 
     metrics, raw = {}, {}
     with tempfile.TemporaryDirectory() as tmp:

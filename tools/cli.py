@@ -18,7 +18,7 @@ def _commands() -> dict:
     from onevla.eval.dagger import generate_main
     from onevla.eval.probe import ProbeConfig, probe_main
     from onevla.eval.server import ServeConfig, serve_main
-    from onevla.sim.data.generate import GenerateConfig
+    from onevla.sim.recording.generate import GenerateConfig
     from onevla.tools.ablate import AblateConfig, ablate_main
     from onevla.tools.bench import BenchConfig, bench_main
     from onevla.tools.data_cmd import DataConfig, data_main

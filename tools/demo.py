@@ -81,7 +81,7 @@ def demo(config: DemoConfig) -> dict[str, dict]:
     """Record, train and evaluate; the evaluation summary of each suite, by suite name."""
     from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.evaluate import EvalConfig, evaluate
-    from onevla.sim.data.generate import GenerateConfig, generate
+    from onevla.sim.recording.generate import GenerateConfig, generate
     from onevla.train.config import TrainConfig
     from onevla.train.trainer import train_to_end
 

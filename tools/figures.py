@@ -22,8 +22,8 @@ def bridge_tasks_figure() -> np.ndarray:
 
     import onevla.sim.registration  # noqa: F401  registers the env ids
     from onevla.sim import contracts as C
-    from onevla.sim.bridge_expert import BridgeExpert
-    from onevla.sim.tasks import TASKS
+    from onevla.sim.bridge.expert import BridgeExpert
+    from onevla.sim.bridge.tasks import TASKS
 
     rows = []
     for task in TASKS.values():

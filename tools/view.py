@@ -5,7 +5,7 @@ Sources (exactly one):
   build the env, reset it with `--seed`, roll out `--policy` (expert or random) for at most `--steps`
   control steps.
 - `--dataset DIR --episode K`: episode K of a recorded dataset, from its stored simulator states (the
-  episode's EP_SCENE rebuilds the env and its colours, as sim/data/replay.py does).
+  episode's EP_SCENE rebuilds the env and its colours, as sim/recording/replay.py does).
 
 Outputs:
 - default: a live meshcat server. The URL is printed; the episode plays in real time at the env's rate
@@ -16,13 +16,13 @@ Outputs:
 - `--html OUT.html`: a self-contained page with the whole episode as a meshcat animation (no server, no
   network; the instruction as a caption). A missing parent folder of OUT is created.
 
-Navigation episodes (the R2R and RxR suites) are drawn as sim/meshcat_nav.py's module docstring says:
+Navigation episodes (the R2R and RxR suites) are drawn as sim/viewer/nav.py's module docstring says:
 the house from above, the reference path and the path the base took drawn on the floor, and the
 egocentric camera (`--ego-size` px) beside the scene in step with the animation. In a page it is a panel
 right of the scene that shows the embedded frame of the animation's time; live (meshcat has no 2-D
 overlay) it is a textured plane beside the house, with the instruction under the frame, re-sent each
 frame, while the path taken grows. The page is written from the recorded physics states by
-`meshcat_nav.export_episode`, the function the evaluator's media pages use too.
+`sim/viewer/nav.export_episode`, the function the evaluator's media pages use too.
 """
 
 import time
@@ -92,7 +92,7 @@ class ViewConfig:
     steps: int | None = None  # at most this many control steps (default: the env's max_steps / all frames)
     html: str | None = None  # write this self-contained .html page instead of serving live
     realtime: bool = True  # live: pace frames at the env's fps (False: as fast as possible, for tests)
-    ego_size: int | None = None  # [px] navigation: egocentric frames' side (default meshcat_nav's 160)
+    ego_size: int | None = None  # [px] navigation: egocentric frames' side (default sim/viewer/nav.py's 160)
 
     def __post_init__(self):
         if (self.task is None) == (self.dataset is None):
@@ -161,7 +161,7 @@ def _rollout(config: ViewConfig) -> _Episode:
 def _replay(config: ViewConfig) -> _Episode:
     from onevla.sim.data import schema as S
     from onevla.sim.data.reader import DatasetReader
-    from onevla.sim.data.replay import episode_env, set_frame
+    from onevla.sim.recording.replay import episode_env, set_frame
 
     reader = DatasetReader(config.dataset)
     if config.episode >= reader.num_episodes:
@@ -190,14 +190,14 @@ def _title(config: ViewConfig) -> str:
 
 
 def _ego_size(config: ViewConfig) -> int:
-    from onevla.sim import meshcat_nav as mn
+    from onevla.sim.viewer import nav as mn
 
     return mn.EGO_FRAME_SIZE if config.ego_size is None else config.ego_size
 
 
 def view_main(config: ViewConfig) -> dict:
     """Show the episode live (until its end or Ctrl-C) or write it as HTML; returns what was done."""
-    from onevla.sim import meshcat_nav as mn
+    from onevla.sim.viewer import nav as mn
 
     episode = _episode(config)
     base = episode.env.unwrapped
@@ -220,8 +220,8 @@ def view_main(config: ViewConfig) -> dict:
 
 
 def _serve(config: ViewConfig, episode: _Episode, model, data) -> dict:
-    from onevla.sim import meshcat_nav as mn
-    from onevla.sim import meshcat_scene as ms
+    from onevla.sim.viewer import nav as mn
+    from onevla.sim.viewer import scene as ms
 
     shown = 0
     navigation = mn.navigation_view(episode.env)  # None for a manipulation episode

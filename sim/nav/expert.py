@@ -20,9 +20,9 @@ import numpy as np
 
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
-from onevla.sim.nav.base_robot import CHASSIS_RADIUS
 from onevla.sim.nav.instructions import piece_name
 from onevla.sim.nav.navgrid import _MOVES
+from onevla.sim.robots.diffdrive import CHASSIS_RADIUS
 
 _TURN_WORD = {C.NAV_TURN_LEFT_INDEX: "left", C.NAV_TURN_RIGHT_INDEX: "right"}
 

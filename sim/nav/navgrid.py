@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from onevla.errors import SceneError
-from onevla.sim.nav.base_robot import BASE_BODY, CAMERA_HEIGHT, CHASSIS_RADIUS
+from onevla.sim.robots.diffdrive import BASE_BODY, CAMERA_HEIGHT, CHASSIS_RADIUS
 
 RESOLUTION = 0.1  # [m] cell size
 PLAN_MARGIN = 0.08  # [m] beyond the chassis radius, kept free by plans (the base is not a point)

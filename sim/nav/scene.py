@@ -11,8 +11,8 @@ import mujoco
 import numpy as np
 
 from onevla.assets.furniture import COLOURS, FURNITURE
-from onevla.sim.nav.base_robot import add_base
 from onevla.sim.nav.house import DOOR_HEIGHT, DOOR_WIDTH, WALL_HALF, WALL_HEIGHT, House, colour_rgb
+from onevla.sim.robots.diffdrive import add_base
 
 PHYSICS_DT = 0.005  # [s] 200 Hz: a rolling base with soft contacts is stable and accurate at this step
 VISUAL_GROUP = 1  # rendered, never colliding

@@ -1,5 +1,5 @@
 """Visual question answering about houses, answered from sim truth (the navigation registry of
-sim/data/vqa.py's machinery: `questions_for_frame` picks it for a navigation env).
+sim/bridge/vqa.py's machinery: `questions_for_frame` picks it for a navigation env).
 
 Each type is `(env, rng) -> VQAItem | None` on an unwrapped NavEnv; None where the question does not apply
 or its answer would be arguable: in a doorway (which room?), a thing within `ANGLE_MARGIN` of the boundary
@@ -16,11 +16,11 @@ import mujoco
 import numpy as np
 
 from onevla.assets.furniture import FURNITURE, SAID_COLOUR
-from onevla.sim.data.vqa import VQAItem
-from onevla.sim.nav.base_robot import BASE_BODY
+from onevla.sim.bridge.vqa import VQAItem
 from onevla.sim.nav.house import DOOR_WIDTH
 from onevla.sim.nav.instructions import piece_name
 from onevla.sim.nav.scene import COLLISION_GROUP
+from onevla.sim.robots.diffdrive import BASE_BODY
 
 ANGLE_MARGIN = math.radians(12)  # [rad] from a side boundary, a bearing is not asked about
 AHEAD_RANGE = 4.0  # [m] the farthest hit "what is ahead" reports

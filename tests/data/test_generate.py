@@ -14,9 +14,9 @@ from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.check import check_dataset
-from onevla.sim.data.generate import GENERATION_META, GenerateConfig, generate
 from onevla.sim.data.reader import DatasetReader
 from onevla.sim.data.writer import DatasetWriter
+from onevla.sim.recording.generate import GENERATION_META, GenerateConfig, generate
 
 TASKS = ("PutCarrotOnPlate", "StackGreenOnYellow")
 

@@ -9,10 +9,10 @@ import pytest
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.check import check_dataset
-from onevla.sim.data.generate import GenerateConfig, generate
 from onevla.sim.data.reader import DatasetReader
-from onevla.sim.data.replay import replay_episode
 from onevla.sim.nav.vqa import NAV_VQA_TYPES
+from onevla.sim.recording.generate import GenerateConfig, generate
+from onevla.sim.recording.replay import replay_episode
 
 
 @pytest.fixture(scope="module")

@@ -10,12 +10,12 @@ from tiny_dataset import strip_geometry_version
 
 from onevla.errors import DataError
 from onevla.sim import contracts as C
-from onevla.sim.bridge_expert import BridgeExpert
+from onevla.sim.bridge.expert import BridgeExpert
 from onevla.sim.data import schema as S
 from onevla.sim.data.check import check_dataset
 from onevla.sim.data.reader import DatasetReader
-from onevla.sim.data.replay import episode_env, replay_episode
 from onevla.sim.data.writer import DatasetWriter, encode_episode
+from onevla.sim.recording.replay import episode_env, replay_episode
 
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 STEPS = 30  # frames recorded: approach and descent, the arm and the wrist camera moving

@@ -6,12 +6,12 @@ import pytest
 
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
-from onevla.sim.bridge_expert import BridgeExpert
-from onevla.sim.data import vqa
-from onevla.sim.data.vqa import VQA_TYPES, VQAItem, questions_for_frame
-from onevla.sim.language import object_words
-from onevla.sim.objects import OBJECTS
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge import vqa
+from onevla.sim.bridge.expert import BridgeExpert
+from onevla.sim.bridge.language import object_words
+from onevla.sim.bridge.objects import OBJECTS
+from onevla.sim.bridge.tasks import TASKS
+from onevla.sim.bridge.vqa import VQA_TYPES, VQAItem, questions_for_frame
 
 CARROT = TASKS["PutCarrotOnPlate"].env_id("WidowX")
 YES_NO_TYPES = ("holding_source", "source_on_target", "object_present")

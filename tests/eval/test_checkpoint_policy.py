@@ -285,8 +285,8 @@ def test_postprocess_keeps_non_finite_values_and_clips_finite_ones():
 
 # --- what the checkpoint trained ----------------------------------------------------------------------------
 def test_a_task_the_checkpoint_never_trained_or_other_recorded_settings_are_named(policy):
-    from onevla.sim.bridge_env import BridgeEnvConfig
-    from onevla.sim.nav.nav_env import NavEnvConfig
+    from onevla.sim.bridge.env import BridgeEnvConfig
+    from onevla.sim.nav.env import NavEnvConfig
 
     assert policy.mismatch_warnings(C.TASK_MANI, BridgeEnvConfig(image_size=28)) == []  # as recorded
     (never,) = policy.mismatch_warnings(C.TASK_NAVI, NavEnvConfig())

@@ -10,8 +10,8 @@ import pytest
 from onevla.errors import ConfigError
 from onevla.eval.dagger import dagger
 from onevla.sim.data import schema as S
-from onevla.sim.data.generate import GenerateConfig, generate
 from onevla.sim.data.reader import DatasetReader
+from onevla.sim.recording.generate import GenerateConfig, generate
 from onevla.train.config import TrainConfig
 from onevla.train.trainer import train
 

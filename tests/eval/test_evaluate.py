@@ -166,7 +166,7 @@ def test_env_fields_are_validated_when_the_config_is_built(tmp_path):
 
 
 def test_media_option_writes_a_page_for_the_first_episodes(tmp_path):
-    from onevla.sim.meshcat_scene import decode_commands
+    from onevla.sim.viewer.scene import decode_commands
 
     evaluate(_config(tmp_path, policy=("random",), episodes=2, max_steps=3, media=1))
     pages = sorted((tmp_path / "ev" / "media").rglob("*.html"))

@@ -10,8 +10,8 @@ from onevla.model.tokenizer import (
     load_tokenizer,
     train_tokenizer,
 )
-from onevla.sim.language import chain_of_thought
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.language import chain_of_thought
+from onevla.sim.bridge.tasks import TASKS
 
 LANGUAGE = [
     *(task.instruction for task in TASKS.values()),

@@ -1,5 +1,6 @@
 """The unified action at the env boundary: bad actions are rejected untouched (before they reach
-`data.ctrl`), and good ones follow the base-frame, target-accumulating convention of `sim/controller.py`."""
+`data.ctrl`), and good ones
+follow the base-frame, target-accumulating convention of `sim/bridge/controller.py`."""
 
 import numpy as np
 import pytest

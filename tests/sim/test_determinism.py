@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from onevla.sim import contracts as C
-from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
+from onevla.sim.bridge.expert import BridgeExpert, ExpertConfig
 from onevla.sim.suites import SUITES
 
 BRIDGE_ENV_IDS = SUITES["bridge"].env_ids

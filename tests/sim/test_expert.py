@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from onevla.sim import contracts as C
-from onevla.sim.bridge_expert import BridgeExpert, ExpertConfig
-from onevla.sim.language import object_words
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.expert import BridgeExpert, ExpertConfig
+from onevla.sim.bridge.language import object_words
+from onevla.sim.bridge.tasks import TASKS
 
 TASK_NAMES = tuple(TASKS)
 # Two benchmark configurations (different corner pairs and source yaws) and two training seeds.

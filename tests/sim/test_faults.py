@@ -4,7 +4,7 @@ import mink
 import numpy as np
 import pytest
 
-import onevla.sim.controller
+import onevla.sim.bridge.controller
 from onevla.errors import EpisodeEndedError
 from onevla.sim.suites import SUITES
 
@@ -91,7 +91,7 @@ def test_unreachable_target_holds_command_and_never_makes_nan(shared_env, mani_a
 
 def test_rotation_target_cannot_run_away_from_the_measured_orientation(shared_env, mani_action):
     """Rolling far past the wrist's reach keeps the target within CLAMP_ANGLE of the measured tool."""
-    from onevla.sim.controller import CLAMP_ANGLE
+    from onevla.sim.bridge.controller import CLAMP_ANGLE
     from onevla.sim.rotations import rotation_angle
 
     env = shared_env(ENV_ID, **READY)
@@ -127,7 +127,7 @@ def test_infeasible_ik_holds_command_without_raising(shared_env, mani_action, mo
     env.step(mani_action(dx=0.01))
     q_before = u.controller.q_cmd.copy()
     arm_ctrl = [u.model.actuator(a).id for a in u.arm.arm_actuators]
-    monkeypatch.setattr(onevla.sim.controller.mink, "solve_ik", fake_solve_ik)
+    monkeypatch.setattr(onevla.sim.bridge.controller.mink, "solve_ik", fake_solve_ik)
     _, _, terminated, _, info = env.step(mani_action(dx=0.01))  # must not raise
     assert not info["ik_ok"] and info["ik_flag"] == "ik_infeasible"
     assert not terminated

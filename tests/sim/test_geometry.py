@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from onevla.sim import contracts as C
-from onevla.sim.bridge_env import SUCCESS_XY_MARGIN
-from onevla.sim.bridge_expert import BridgeExpert
-from onevla.sim.objects import OBJECTS, add_object
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.env import SUCCESS_XY_MARGIN
+from onevla.sim.bridge.expert import BridgeExpert
+from onevla.sim.bridge.objects import OBJECTS, add_object
+from onevla.sim.bridge.tasks import TASKS
 
 # [m] full sizes of SimplerEnv's models (ManiSkill2_real2sim info_bridge_custom_v0.json bounding boxes);
 # the basket is the eggplant task's target plane, dummy_sink_target_plane (13 x 8 cm; its height is ours).

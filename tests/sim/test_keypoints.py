@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from onevla.sim import contracts as C
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.tasks import TASKS
 
 SIZE = 112  # [px] segmentation render
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from onevla.errors import SceneError
-from onevla.sim import layouts
-from onevla.sim.layouts import (
+from onevla.sim.bridge import layouts
+from onevla.sim.bridge.layouts import (
     FOOTPRINT_MARGIN,
     GRID_HALF,
     MAX_TRIES,
@@ -17,8 +17,8 @@ from onevla.sim.layouts import (
     footprints_overlap,
     sample_layout,
 )
-from onevla.sim.tabletop import WORKSPACE_CENTER
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.scene import WORKSPACE_CENTER
+from onevla.sim.bridge.tasks import TASKS
 
 TASK_NAMES = tuple(TASKS)
 TRAIN_SEEDS = range(30)

@@ -13,9 +13,9 @@ import pytest
 
 from onevla.errors import SceneError
 from onevla.sim import contracts as C
-from onevla.sim import meshcat_nav as mn
-from onevla.sim import meshcat_scene as ms
 from onevla.sim.suites import SUITES
+from onevla.sim.viewer import nav as mn
+from onevla.sim.viewer import scene as ms
 
 BRIDGE_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 NAV_ID = "OneVLA/Nav-R2R-v0"

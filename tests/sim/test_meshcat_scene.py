@@ -16,7 +16,7 @@ import pytest
 
 from onevla.errors import SceneError
 from onevla.sim import contracts as C
-from onevla.sim import meshcat_scene as ms
+from onevla.sim.viewer import scene as ms
 
 BRIDGE_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 G = mujoco.mjtGeom

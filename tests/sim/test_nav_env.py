@@ -10,11 +10,11 @@ from gymnasium.utils.env_checker import check_env
 
 from onevla.errors import ActionError, ConfigError, EpisodeEndedError
 from onevla.sim import contracts as C
-from onevla.sim.nav.base_robot import CHASSIS_RADIUS
 from onevla.sim.nav.episodes import NavEpisode
 from onevla.sim.nav.house import DOOR_WIDTH, WALL_HALF, Door, House, Room
 from onevla.sim.nav.world import build_world
 from onevla.sim.registration import NAV_ENV_IDS
+from onevla.sim.robots.diffdrive import CHASSIS_RADIUS
 
 FAST = {"image_size": 56}
 

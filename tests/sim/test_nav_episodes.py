@@ -11,7 +11,6 @@ from onevla.assets.furniture import FURNITURE
 from onevla.assets.rooms import ROOM_TYPES
 from onevla.errors import SceneError
 from onevla.sim.nav import episodes as episodes_module
-from onevla.sim.nav.base_robot import CHASSIS_RADIUS
 from onevla.sim.nav.episodes import (
     MAX_ATTEMPTS,
     MAX_GEODESIC,
@@ -21,6 +20,7 @@ from onevla.sim.nav.episodes import (
 )
 from onevla.sim.nav.instructions import NEAR_PATH, STYLES, write_instruction
 from onevla.sim.nav.metrics import path_length, resample
+from onevla.sim.robots.diffdrive import CHASSIS_RADIUS
 
 SEEDS = range(24)
 

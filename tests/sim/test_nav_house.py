@@ -8,9 +8,9 @@ import pytest
 from onevla.assets.furniture import UNSEEN_COMBOS
 from onevla.assets.rooms import ROOM_TYPES
 from onevla.errors import ConfigError, SceneError
-from onevla.sim.nav.base_robot import CHASSIS_RADIUS
 from onevla.sim.nav.house import MAX_ROOMS, MIN_ROOMS, House, HouseConfig, generate_house
 from onevla.sim.nav.world import build_world, house_seed, load_world
+from onevla.sim.robots.diffdrive import CHASSIS_RADIUS
 
 N_HOUSES = 40  # generated per test (about 15 ms each)
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from onevla.sim import contracts as C
-from onevla.sim.bridge_env import SIMPLER_GRASP_MAX_ANGLE, SIMPLER_GRASP_MIN_IMPULSE, SUCCESS_XY_MARGIN
-from onevla.sim.bridge_expert import BridgeExpert
-from onevla.sim.objects import OBJECTS
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.env import SIMPLER_GRASP_MAX_ANGLE, SIMPLER_GRASP_MIN_IMPULSE, SUCCESS_XY_MARGIN
+from onevla.sim.bridge.expert import BridgeExpert
+from onevla.sim.bridge.objects import OBJECTS
+from onevla.sim.bridge.tasks import TASKS
 
 TASK_NAMES = tuple(TASKS)
 # SimplerEnv's max_episode_steps of each task's env (put_on_in_scene); the OneVLA release caps all at 120.
@@ -239,7 +239,7 @@ def test_source_resting_on_target_is_on_target_under_the_simpler_protocol(shared
 # --- recording -----------------------------------------------------------------------------------------
 def test_generate_records_under_the_default_protocol(tmp_path):
     """`onevla generate` has no protocol field: its envs take the default, onevla, at generate's own cap."""
-    from onevla.sim.data.generate import GenerateConfig
+    from onevla.sim.recording.generate import GenerateConfig
     from onevla.sim.suites import get_suite
 
     config = GenerateConfig(tasks=("PutEggplantInBasket",), out=str(tmp_path / "data"))

@@ -11,11 +11,11 @@ from gymnasium.utils.env_checker import check_env
 
 from onevla.errors import ConfigError, EpisodeEndedError
 from onevla.sim import contracts as C
-from onevla.sim.bridge_env import BridgeEnv, BridgeEnvConfig
-from onevla.sim.nav.nav_env import NavEnvConfig
+from onevla.sim.bridge.env import BridgeEnv, BridgeEnvConfig
+from onevla.sim.bridge.tasks import TASKS
+from onevla.sim.nav.env import NavEnvConfig
 from onevla.sim.registration import NAV_ENV_IDS
 from onevla.sim.suites import SUITES
-from onevla.sim.tasks import TASKS
 
 BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"

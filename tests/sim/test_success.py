@@ -4,11 +4,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from onevla.sim.bridge_env import SUCCESS_XY_MARGIN
-from onevla.sim.bridge_expert import BridgeExpert
-from onevla.sim.layouts import Pose2D, footprints_overlap
-from onevla.sim.objects import OBJECTS
-from onevla.sim.tasks import TASKS
+from onevla.sim.bridge.env import SUCCESS_XY_MARGIN
+from onevla.sim.bridge.expert import BridgeExpert
+from onevla.sim.bridge.layouts import Pose2D, footprints_overlap
+from onevla.sim.bridge.objects import OBJECTS
+from onevla.sim.bridge.tasks import TASKS
 
 TASK_NAMES = tuple(TASKS)
 EXCLUSIVE_TASKS = tuple(name for name, task in TASKS.items() if task.exclusive_contact)

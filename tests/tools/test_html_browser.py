@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from onevla.sim import meshcat_nav as mn
+from onevla.sim.viewer import nav as mn
 from onevla.tools.view import ViewConfig, view_main
 
 CHROMIUM = "/usr/bin/chromium"

@@ -12,8 +12,8 @@ from PIL import Image
 
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
-from onevla.sim import meshcat_nav as mn
-from onevla.sim import meshcat_scene as ms
+from onevla.sim.viewer import nav as mn
+from onevla.sim.viewer import scene as ms
 from onevla.tools.view import ViewConfig, view_main
 
 TASK = "PutCarrotOnPlate"
@@ -24,7 +24,7 @@ EGO_PX = 28  # [px] small egocentric frames keep the navigation tests fast
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     """One recorded expert episode (the generator, small images, no VQA)."""
-    from onevla.sim.data.generate import GenerateConfig, generate
+    from onevla.sim.recording.generate import GenerateConfig, generate
 
     root = tmp_path_factory.mktemp("ds")
     generate(
@@ -189,7 +189,7 @@ def test_navigation_page_looks_at_the_house_from_above_and_animates_only_the_bas
 @pytest.fixture(scope="module")
 def nav_dataset(tmp_path_factory):
     """One recorded R2R expert episode (no random commands, small images, no VQA)."""
-    from onevla.sim.data.generate import GenerateConfig, generate
+    from onevla.sim.recording.generate import GenerateConfig, generate
 
     root = tmp_path_factory.mktemp("nav_ds")
     config = GenerateConfig(suite="r2r", episodes=1, out=str(root), image_size=56, p_random=0.0,

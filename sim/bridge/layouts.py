@@ -28,8 +28,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from onevla.errors import ConfigError, SceneError
-from onevla.sim.objects import DISTRACTORS, OBJECTS
-from onevla.sim.tasks.base import BridgeTask
+from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS
+from onevla.sim.bridge.tasks.base import BridgeTask
 
 SPLITS = ("train", "benchmark")
 LEVELS = ("none", "low", "full")
@@ -107,7 +107,7 @@ def benchmark_layout(task: BridgeTask, index: int) -> EpisodeLayout:
     """SimplerEnv-style fixed configuration `index` in [0, 24) of `task`."""
     if not 0 <= index < N_BENCHMARK:
         raise ConfigError(f"benchmark config_index must be in [0, {N_BENCHMARK}); got {index}")
-    from onevla.sim.tabletop import WORKSPACE_CENTER
+    from onevla.sim.bridge.scene import WORKSPACE_CENTER
 
     n_yaws = len(task.source_yaws)
     grid, pair = divmod(index // n_yaws, len(_BENCHMARK_PAIRS))
@@ -128,7 +128,7 @@ def benchmark_layout(task: BridgeTask, index: int) -> EpisodeLayout:
 def sample_layout(task: BridgeTask, level: str, rng: np.random.Generator) -> EpisodeLayout:
     """A training layout drawn from `rng` at randomisation `level`."""
     check_split_and_level("train", level)
-    from onevla.sim.tabletop import WORKSPACE_CENTER
+    from onevla.sim.bridge.scene import WORKSPACE_CENTER
 
     target_yaw_range = {"none": 0.0, "low": 0.3, "full": np.pi}[level]
     if OBJECTS[task.target].name in ("towel", "basket"):

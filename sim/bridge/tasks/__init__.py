@@ -1,12 +1,12 @@
 """The manipulation tasks, one file each, registered in one explicit dict."""
 
-from onevla.sim.tasks import (
+from onevla.sim.bridge.tasks import (
     put_carrot_on_plate,
     put_eggplant_in_basket,
     put_spoon_on_towel,
     stack_green_on_yellow,
 )
-from onevla.sim.tasks.base import BridgeTask
+from onevla.sim.bridge.tasks.base import BridgeTask
 
 TASKS: dict[str, BridgeTask] = {
     t.name: t

@@ -3,8 +3,8 @@ on the real dynamics, R2R- or RxR-style instructions, VLN-CE's metrics.
 
 Each `step` takes the 11-dim unified action and executes the command of its largest value among dims 0-3
 (FORWARD 0.25 m, TURN_LEFT, TURN_RIGHT by `turn_deg`, STOP; the manipulation dims are ignored) with the
-wheel-level controller of base_robot.py at 25 Hz on 200 Hz physics until the command is reached or stalls,
-lets the base come to rest, and renders the egocentric camera. STOP ends the episode (terminated). The
+wheel-level controller of sim/robots/diffdrive.py at 25 Hz on 200 Hz physics until the command is reached or
+stalls, lets the base come to rest, and renders the egocentric camera. STOP ends the episode (terminated). The
 episode is truncated at `max_steps` (VLN-CE's 500), or earlier under the options: the OneVLA release's
 early stop (STOP forced after `force_stop_after` steps, or after `stop_after_no_progress` steps without
 getting closer to the goal) and a cap relative to the reference path (`relative_cap`). Success and SPL are
@@ -31,12 +31,12 @@ from onevla.sim import contracts as C
 from onevla.sim.divergence import diverged, warning_counts
 from onevla.sim.gl import shadowless_renderer
 from onevla.sim.nav import metrics as M
-from onevla.sim.nav.base_robot import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
 from onevla.sim.nav.episodes import NavEpisode, sample_episode
 from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
 from onevla.sim.nav.scene import CEILING_GROUP, PHYSICS_DT
 from onevla.sim.nav.world import World, check_split, load_world
 from onevla.sim.registration import env_config
+from onevla.sim.robots.diffdrive import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
 
 CONTROL_DECIMATION = 8  # physics steps per wheel-controller update (25 Hz control on 200 Hz physics)
 SETTLE_MAX_STEPS = 40  # physics steps (0.2 s) at most for the base to come to rest after a command

@@ -1,6 +1,6 @@
 """Put the eggplant into the basket (SimplerEnv `widowx_put_eggplant_in_basket`); z tolerance 0.06 m."""
 
-from onevla.sim.tasks.base import BridgeTask
+from onevla.sim.bridge.tasks.base import BridgeTask
 
 TASK = BridgeTask(
     name="PutEggplantInBasket",

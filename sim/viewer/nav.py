@@ -1,6 +1,6 @@
 """The navigation view in meshcat: the house from above, the paths, the egocentric frames beside the scene.
 
-A house seen from sim/meshcat_scene.py's usual oblique camera shows walls and little else, so a navigation
+A house seen from sim/viewer/scene.py's usual oblique camera shows walls and little else, so a navigation
 episode (`export_navigation_html`, `NavigationLiveScene`, both given a `NavigationView`) is drawn
 differently, on top of that module's geometry, poses and pages:
 - the camera looks at the house from above (tilted TOP_VIEW_TILT from the vertical, towards +y), framed
@@ -19,8 +19,8 @@ differently, on top of that module's geometry, poses and pages:
 
 `export_episode`, the page export for an episode of any suite (what `onevla view --html` and the
 evaluator's media pages call), lives here too: it is the one place that tells a navigation env from
-another, and it hands the others to `meshcat_scene.export_html`. The dependency goes one way: this module
-imports sim/meshcat_scene.py, never the reverse.
+another, and it hands the others to `scene.export_html`. The dependency goes one way: this module
+imports sim/viewer/scene.py, never the reverse.
 """
 
 import base64
@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from onevla.errors import SceneError
-from onevla.sim.meshcat_scene import (
+from onevla.sim.viewer.scene import (
     ROOT_PATH,
     ExportStats,
     LiveScene,
@@ -107,8 +107,8 @@ def navigation_view(env) -> NavigationView | None:
         return None
     if base.layout is None:
         raise SceneError("the navigation env has no episode yet: reset it before drawing it")
-    from onevla.sim.nav.base_robot import BASE_BODY
     from onevla.sim.nav.house import WALL_HEIGHT
+    from onevla.sim.robots.diffdrive import BASE_BODY
 
     episode = base.layout.episode
     w, h = base.world.house.size
@@ -210,7 +210,7 @@ class EgoCamera:
 
     def __init__(self, model: mujoco.MjModel, camera: str, size: int = EGO_FRAME_SIZE):
         from onevla.sim.gl import shadowless_renderer
-        from onevla.sim.nav.nav_env import EGO_SCENE_OPTION
+        from onevla.sim.nav.env import EGO_SCENE_OPTION
 
         if size <= 0:
             raise SceneError(f"the egocentric frame size must be positive [px]; got {size}")

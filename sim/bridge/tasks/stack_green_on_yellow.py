@@ -1,7 +1,7 @@
 """Stack the green block on the yellow block (SimplerEnv `widowx_stack_cube`); only the yellow one may be
 touched by the green block at the end."""
 
-from onevla.sim.tasks.base import BridgeTask
+from onevla.sim.bridge.tasks.base import BridgeTask
 
 TASK = BridgeTask(
     name="StackGreenOnYellow",

@@ -14,7 +14,7 @@ Where this deviates from ManiSkill's controller behind that mode (docs/protocols
   object, or at the edge of its reach) an unbounded target runs away, and the arm, once free, lunges at it;
   with the clamp the target stays within 4 cm and 0.5 rad of the arm. The scripted expert does not show
   it: its targets never lead that far (its 4 x 24 benchmark episodes succeed with the clamp off too).
-- The caller (bridge_env.py) ramps the joint targets linearly over the control period's physics substeps;
+- The caller (env.py) ramps the joint targets linearly over the control period's physics substeps;
   ManiSkill sets them at once in this mode (its PD controllers interpolate only with `interpolate=True`).
   Why: our servos are damped less than SimplerEnv's tuned drives, and a step of the target shakes a held
   object loose (measured in docs/protocols.md).

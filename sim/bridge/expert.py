@@ -15,8 +15,8 @@ import mink
 import numpy as np
 
 from onevla.sim import contracts as C
-from onevla.sim.language import chain_of_thought
-from onevla.sim.objects import OBJECTS
+from onevla.sim.bridge.language import chain_of_thought
+from onevla.sim.bridge.objects import OBJECTS
 from onevla.sim.rotations import euler_xyz_from_matrix, euler_xyz_matrix, rotation_angle, wrap_angle
 
 # Top-down gripper: tool x along base -z, tool y (the closing direction) along base y at yaw 0.

@@ -12,7 +12,7 @@ items.
 
 Frames: everything is in the robot base frame [m], as the env reports it: +x away from the robot, +y to its
 left (so "left from the robot's point of view" is +y), +z up, the table top at z = 0. Object positions are
-the reference points of the success rule (sim/objects.py): box centres, the basket's floor.
+the reference points of the success rule (sim/bridge/objects.py): box centres, the basket's floor.
 """
 
 from collections.abc import Callable
@@ -22,9 +22,9 @@ import numpy as np
 
 from onevla.errors import ConfigError, DataError
 from onevla.sim import contracts as C
-from onevla.sim.bridge_env import SUCCESS_XY_MARGIN, BridgeEnv
-from onevla.sim.language import object_words
-from onevla.sim.objects import DISTRACTORS, OBJECTS
+from onevla.sim.bridge.env import SUCCESS_XY_MARGIN, BridgeEnv
+from onevla.sim.bridge.language import object_words
+from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS
 
 SIDE_MARGIN = 0.02  # [m] two positions must differ by more than this along the axis a question compares
 ROUNDING_MARGIN = 0.001  # [m] a distance this close to a half centimetre (a rounding edge) is not asked

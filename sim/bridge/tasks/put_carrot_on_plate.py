@@ -1,6 +1,6 @@
 """Put the carrot on the plate (SimplerEnv `widowx_carrot_on_plate`); the carrot may touch only the plate."""
 
-from onevla.sim.tasks.base import BridgeTask
+from onevla.sim.bridge.tasks.base import BridgeTask
 
 TASK = BridgeTask(
     name="PutCarrotOnPlate",

@@ -18,21 +18,21 @@ import numpy as np
 
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
-from onevla.sim.controller import EEDeltaController, IKResult
-from onevla.sim.divergence import diverged, warning_counts
-from onevla.sim.gl import shadowless_renderer
-from onevla.sim.layouts import (
+from onevla.sim.bridge.controller import EEDeltaController, IKResult
+from onevla.sim.bridge.layouts import (
     N_BENCHMARK,
     EpisodeLayout,
     benchmark_layout,
     check_split_and_level,
     sample_layout,
 )
-from onevla.sim.objects import DISTRACTORS, OBJECTS
+from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS
+from onevla.sim.bridge.scene import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, _look_at_quat, build_scene
+from onevla.sim.bridge.tasks import get_task
+from onevla.sim.divergence import diverged, warning_counts
+from onevla.sim.gl import shadowless_renderer
 from onevla.sim.registration import env_config
 from onevla.sim.robots.widowx import READY_ARM_Q, add_keyframes, robot_only_spec
-from onevla.sim.tabletop import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, _look_at_quat, build_scene
-from onevla.sim.tasks import get_task
 
 CONTROL_HZ = 5
 PHYSICS_HZ = 500
@@ -49,7 +49,7 @@ SIMPLER_GRASP_MAX_ANGLE = 60.0  # [deg] largest angle between that impulse and t
 class BridgeEnvConfig:
     """How one manipulation env is built; every field can be passed to `gymnasium.make` as a keyword."""
 
-    task: str = "PutCarrotOnPlate"  # a name in onevla.sim.tasks.TASKS
+    task: str = "PutCarrotOnPlate"  # a name in onevla.sim.bridge.tasks.TASKS
     split: str = "train"  # "train" (drawn layouts) or "benchmark" (24 fixed configurations)
     randomization: str = "full"  # training randomisation level: none | low | full
     image_size: int = 112  # [px] square images; a multiple of 28 (Qwen2.5-VL merges 14 px patches 2x2)

@@ -86,7 +86,7 @@ class GenerateConfig:
         for name in ("noise_pos", "noise_rot", "frames_after_done", "vqa_per_frame"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
-        from onevla.sim.data.vqa import VQA_TYPES, _nav_types
+        from onevla.sim.bridge.vqa import VQA_TYPES, _nav_types
 
         types = _nav_types() if suite.task_type == C.TASK_NAVI else VQA_TYPES
         if self.vqa_per_frame > len(types):
@@ -139,7 +139,7 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     import gymnasium as gym
 
     import onevla.sim.registration  # noqa: F401
-    from onevla.sim.data.vqa import questions_for_frame
+    from onevla.sim.bridge.vqa import questions_for_frame
     from onevla.sim.data.writer import encode_episode
 
     suite = get_suite(config.suite)

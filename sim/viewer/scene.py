@@ -29,7 +29,7 @@ geometry sent once, then a `set_transform` per drawn geom per frame.
 
 This module is the generic layer and knows nothing of any suite. The navigation drawing (the house from
 above, the reference path and the path taken, the egocentric frames beside the scene, and `export_episode`,
-the one page export for an episode of any suite) is sim/meshcat_nav.py, built on this module.
+the one page export for an episode of any suite) is sim/viewer/nav.py, built on this module.
 """
 
 import base64
@@ -469,7 +469,7 @@ class LiveScene:
     """A meshcat server showing one model: geometry sent once at start, then `update(data)` per frame.
 
     The scene is `scene_commands`' oblique view with the instruction on a billboard above it; a subclass
-    that draws another scene overrides `_start` (and extends `update` and `close`), as sim/meshcat_nav.py's
+    that draws another scene overrides `_start` (and extends `update` and `close`), as sim/viewer/nav.py's
     `NavigationLiveScene` does. Never waits for a browser (meshcat's `Visualizer.wait()` blocks without
     one); `close()` (or the context manager) stops the server process and frees its ports."""
 

@@ -8,11 +8,11 @@ The workspace centre is `WORKSPACE_CENTER` in front of the base.
 import mujoco
 import numpy as np
 
+from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS, add_object
+from onevla.sim.bridge.tasks.base import BridgeTask
 from onevla.sim.contracts import CAM_THIRD_PERSON, CAM_WRIST
-from onevla.sim.objects import DISTRACTORS, OBJECTS, add_object
 from onevla.sim.robots.base import ArmInfo
 from onevla.sim.robots.widowx import add_widowx
-from onevla.sim.tasks.base import BridgeTask
 
 WORKSPACE_CENTER = np.array([0.30, 0.0])  # [m] base frame
 TABLE_HALF = (0.36, 0.45, 0.02)  # [m] table top half sizes

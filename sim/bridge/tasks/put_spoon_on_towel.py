@@ -1,6 +1,6 @@
 """Put the spoon on the towel (SimplerEnv `widowx_spoon_on_towel`)."""
 
-from onevla.sim.tasks.base import BridgeTask
+from onevla.sim.bridge.tasks.base import BridgeTask
 
 TASK = BridgeTask(
     name="PutSpoonOnTowel",

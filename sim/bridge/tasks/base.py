@@ -10,7 +10,7 @@ class BridgeTask:
     """One SimplerEnv-Bridge task: move `source` onto (or into) `target`."""
 
     name: str  # e.g. "PutCarrotOnPlate"; the env id is f"OneVLA/{robot}-{name}-v0"
-    source: str  # object type in sim/objects.py
+    source: str  # object type in sim/bridge/objects.py
     target: str
     instruction: str  # SimplerEnv's wording, used on the benchmark split
     paraphrases: tuple[str, ...]  # further wordings drawn on the training split
