@@ -19,7 +19,7 @@ from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.processes import stop_on_sigterm
 from onevla.sim import contracts as C
 from onevla.sim.bridge.layouts import N_BENCHMARK
-from onevla.sim.suites import SUITES, get_suite
+from onevla.sim.registry import SUITES, get_suite
 
 
 @dataclass(frozen=True)
@@ -30,7 +30,7 @@ class EvalConfig:
     # checkpoint: checkpoint:RUN[/STEP], blind:RUN[/STEP] for the same checkpoint with blanked images, or
     # remote:ws://HOST:PORT for the policy a server serves there (onevla serve; docs/serving.md).
     policy: tuple[str, ...] = ("expert",)
-    suite: str = "bridge"  # a suite in onevla.sim.suites.SUITES
+    suite: str = "bridge"  # a suite in onevla.sim.registry.SUITES
     # None: the suite's default. Bridge: benchmark (the 24 fixed configurations per task) or train (drawn
     # layouts); navigation (r2r, rxr): val_unseen (default), val_seen or train.
     split: str | None = None

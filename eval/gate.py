@@ -36,7 +36,7 @@ from pathlib import Path
 
 from onevla.errors import ConfigError, RequirementError
 from onevla.eval.report import pooled_rate, summarize
-from onevla.sim.suites import Suite, task_name
+from onevla.sim.registry import Suite, task_name
 
 AVERAGE = "average"  # the TASK of a requirement on a policy's task-average
 TOLERANCE = 1e-9  # rounding allowed by >=, <= and ==

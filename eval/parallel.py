@@ -53,7 +53,7 @@ def _init(setup: Setup, policies: dict | None = None) -> None:
 def crashed_result(item: Item, suite_name: str, error: str) -> dict:
     """The result of an episode that raised: failed, with the suite's result keys at their failure values:
     flags false, the success-weighted SPL and SDTW 0, and no value (None, left out of means) for the rest."""
-    from onevla.sim.suites import get_suite
+    from onevla.sim.registry import get_suite
 
     suite = get_suite(suite_name)
     return {
@@ -70,18 +70,15 @@ def crashed_result(item: Item, suite_name: str, error: str) -> dict:
 
 def run_item(item: Item) -> tuple[Item, dict]:
     """One episode in this process (a worker, or the parent when K = 1)."""
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401 (registers the env ids in a fresh worker)
     from onevla.eval.policies import make_policy
     from onevla.eval.rollout import run_episode
-    from onevla.sim.suites import get_suite
+    from onevla.sim.registry import get_suite, make
 
     setup: Setup = _state["setup"]
     try:
         env = _state["envs"].get(item.env_id)
         if env is None:
-            env = _state["envs"][item.env_id] = gym.make(item.env_id, **setup.env_kwargs)
+            env = _state["envs"][item.env_id] = make(item.env_id, **setup.env_kwargs)
         policy = _state["policies"].get(item.policy)
         if policy is None:
             policy = _state["policies"][item.policy] = make_policy(item.policy, setup.policy_config)
@@ -102,7 +99,7 @@ def write_media(out: Path, env, item: Item, states: list) -> None:
     navigation page adds the house from above, the paths and the egocentric frames)."""
     import numpy as np
 
-    from onevla.sim.suites import task_name
+    from onevla.sim.registry import task_name
     from onevla.sim.viewer.nav import export_episode
 
     label = item.policy.replace(":", "_").replace("/", "_")

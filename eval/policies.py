@@ -19,7 +19,7 @@ from onevla.eval.remote import FORM as REMOTE_FORM
 from onevla.eval.remote import remote_url
 from onevla.sim import contracts as C
 from onevla.sim.bridge.expert import BridgeExpert, ExpertConfig
-from onevla.sim.suites import SUITES, suite_of
+from onevla.sim.registry import SUITES, suite_of
 
 
 class Policy(Protocol):
@@ -140,13 +140,11 @@ def load_policies(names, policy_config, env_id: str, env_kwargs: dict, seed: int
     `env_id` at `seed`, so that a policy which cannot load (a missing run, damaged weights, an invalid
     option) or cannot act on this suite's observations fails here, naming the cause, before any episode
     runs. A project error passes through as it is; anything else becomes an EvalError naming the policy."""
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401 (registers the env ids)
+    from onevla.sim.registry import make
 
     policies: dict[str, Policy] = {}
     task_type = suite_of(env_id).task_type
-    env = gym.make(env_id, **env_kwargs)
+    env = make(env_id, **env_kwargs)
     try:
         for name in names:
             try:

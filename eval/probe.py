@@ -53,19 +53,16 @@ def fit_first_action(actions: np.ndarray, to_source: np.ndarray, to_target: np.n
 
 def probe(config: ProbeConfig) -> dict:
     """{env_id: {"a_mm", "b_mm", "c_mm", "episodes", and with a keypoint head "keypoint_rms_px"}}."""
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401 (registers the env ids)
     from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig
     from onevla.sim import contracts as C
-    from onevla.sim.suites import get_suite
+    from onevla.sim.registry import get_suite, make
 
     policy = CheckpointPolicy(config.checkpoint, PolicyConfig(threads=config.threads))
     model = policy.model
     half_px = model.config.vision.image_size / 2
     out: dict[str, dict] = {}
     for env_id in get_suite("bridge").env_ids:
-        env = gym.make(env_id, split=config.split, randomization=config.randomization,
+        env = make(env_id, split=config.split, randomization=config.randomization,
                        cameras=tuple(model.config.mani_cameras))  # fmt: skip
         u = env.unwrapped
         actions, to_source, to_target, errors = [], [], [], []

@@ -21,7 +21,7 @@ import os
 from pathlib import Path
 
 from onevla.sim import contracts as C
-from onevla.sim.suites import task_name
+from onevla.sim.registry import task_name
 
 RATE_KEYS = {  # result key -> summary key
     C.INFO_SUCCESS: "success_rate",

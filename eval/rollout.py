@@ -3,7 +3,7 @@
 import numpy as np
 
 from onevla.sim import contracts as C
-from onevla.sim.suites import get_suite
+from onevla.sim.registry import get_suite
 
 
 def run_episode(env, policy, seed: int, options: dict | None = None, states: list | None = None,

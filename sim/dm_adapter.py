@@ -30,7 +30,7 @@ from dm_env import Environment, StepType, TimeStep, specs, termination, transiti
 
 from onevla.errors import ConfigError, OneVLAError
 from onevla.sim import contracts as C
-from onevla.sim.suites import SUITES
+from onevla.sim import registry
 
 
 def observation_spec_of(space: gym.Space, name: str = "") -> dict | specs.Array:
@@ -151,10 +151,8 @@ class DmEnv(Environment):
 
 
 def make(env_id: str, seed: int | None = None, **env_kwargs) -> DmEnv:
-    """The OneVLA env `env_id` (a suite's, `onevla.sim.suites.SUITES`) as a dm_env.Environment; `env_kwargs`
+    """The OneVLA env `env_id` (one of `registry.env_ids()`) as a dm_env.Environment; `env_kwargs`
     are fields of its config (e.g. image_size, cameras, max_steps), `seed` as in DmEnv."""
-    env_ids = [env_id for suite in SUITES.values() for env_id in suite.env_ids]
-    if env_id not in env_ids:
-        raise ConfigError(f"unknown env id {env_id!r}; valid: {', '.join(env_ids)}")
+    registry.check_env_id(env_id)
     _checked_seed(seed, "seed")  # before the env is built, so that a bad seed leaves nothing open
-    return DmEnv(gym.make(env_id, **env_kwargs), seed=seed)
+    return DmEnv(registry.make(env_id, **env_kwargs), seed=seed)

@@ -145,8 +145,12 @@ def preload_triton() -> None:
 
 def shadowless_renderer(model, size: int):
     """A `mujoco.Renderer` of `size` x `size` px with shadows off (on software GL the shadow maps
-    are most of a frame's cost); a renderer that cannot start is a clear RenderError."""
+    are most of a frame's cost); a renderer that cannot start is a clear RenderError. Every renderer of
+    the project starts here, so Triton is loaded first here (`preload_triton`), before the first GL context.
+    """
     import mujoco
+
+    preload_triton()
 
     try:
         renderer = mujoco.Renderer(model, size, size)

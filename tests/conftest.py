@@ -4,8 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import onevla.sim.registration  # noqa: F401  registers the OneVLA envs; picks MUJOCO_GL before mujoco loads
-from onevla.sim import contracts as C
+from onevla.sim import contracts as C  # importing onevla.sim registers the envs and picks MUJOCO_GL
 
 # Small images and one camera wherever the pictures themselves are not what a test is about.
 FAST_KWARGS = {"image_size": 56, "cameras": (C.CAM_THIRD_PERSON,)}

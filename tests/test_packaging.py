@@ -49,8 +49,7 @@ def test_model_never_imports_the_simulator():
 
 
 def test_sim_never_imports_torch():
-    """A user who only wants the environments or the datasets needs no torch."""
-    modules = _imported_after(
-        "import onevla.sim.registration, onevla.sim.recording.generate, onevla.sim.suites"
-    )
+    """A user who only wants the environments, the datasets or the viewer needs no torch."""
+    statement = "import onevla.sim.recording.generate, onevla.sim.viewer.nav, onevla.sim.dm_adapter"
+    modules = _imported_after(statement)
     assert "torch" not in modules and "transformers" not in modules

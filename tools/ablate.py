@@ -65,7 +65,7 @@ def data_suites(roots: tuple[str, ...]) -> dict[str, list[str]]:
     """Task type -> the suites its datasets were recorded from, e.g. {"mani": ["bridge"], "navi": ["r2r",
     "rxr"]}, read from the datasets' episode records."""
     from onevla.sim.data.reader import DatasetReader
-    from onevla.sim.suites import get_suite
+    from onevla.sim.registry import get_suite
     from onevla.train.data import recorded_with
 
     out: dict[str, list[str]] = {}

@@ -227,12 +227,10 @@ def _versions() -> dict:
 
 def run_bench(config: BenchConfig) -> dict:
     """Measure every metric; the JSON-able result has the metrics, raw per-block timings, config, versions."""
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401 (registers the OneVLA env ids)
     from onevla.sim.bridge.expert import BridgeExpert
+    from onevla.sim.registry import make
 
-    env = gym.make(get_task(config.task).env_id(ROBOT), image_size=config.image_size)
+    env = make(get_task(config.task).env_id(ROBOT), image_size=config.image_size)
     base = env.unwrapped
     bare = _BareStep(base)
     expert = BridgeExpert(base)
@@ -366,14 +364,14 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
     the env logs) and a bare shadowless render of the egocentric camera (same geom groups). Everything else
     a step does (action checks, the wheel-level controller, the metrics, the observation) is the overhead.
     `nav_render_ms`: the env's own render of one egocentric frame, the median per block."""
-    import gymnasium as gym
     import mujoco
 
     from onevla.sim import contracts as C
     from onevla.sim.nav.env import CONTROL_DECIMATION, EGO_SCENE_OPTION
     from onevla.sim.nav.expert import NavExpert
+    from onevla.sim.registry import make
 
-    env = gym.make(NAV_ENV_ID, image_size=config.image_size, split="val_unseen")
+    env = make(NAV_ENV_ID, image_size=config.image_size, split="val_unseen")
     base = env.unwrapped
     expert = NavExpert(base)
     sig = mujoco.mjtState.mjSTATE_INTEGRATION

@@ -49,16 +49,15 @@ class _Timed:
 
 
 def _step_overhead(model_dir: Path, episodes: int) -> dict:
-    import gymnasium as gym
     import torch
 
-    import onevla.sim.registration  # noqa: F401
     from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig
     from onevla.eval.rollout import run_episode
+    from onevla.sim.registry import make
 
     threads = torch.get_num_threads()
     policy = CheckpointPolicy(str(model_dir), PolicyConfig(execute=2, weights="raw", threads=1))
-    env = gym.make(TASK, max_steps=MAX_STEPS)
+    env = make(TASK, max_steps=MAX_STEPS)
     try:
         run_episode(env, policy, seed=999)  # warm-up: caches, the renderer, the allocator
         ratios = []
@@ -89,12 +88,10 @@ def _rate(model_dir: Path, workers: int, episodes: int) -> float:
 
 def _observations(image_size: int, seed: int = 0) -> list[dict]:
     """The carrot env's observations over an episode of random actions (both cameras)."""
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401
     from onevla.eval.policies import RandomPolicy
+    from onevla.sim.registry import make
 
-    env, policy = gym.make(TASK, max_steps=MAX_STEPS, image_size=image_size), RandomPolicy()
+    env, policy = make(TASK, max_steps=MAX_STEPS, image_size=image_size), RandomPolicy()
     try:
         obs, _ = env.reset(seed=seed)
         policy.reset(env, seed)

@@ -18,16 +18,14 @@ SEED = 4  # the first seed with distractors beside every task (two each)
 
 def bridge_tasks_figure() -> np.ndarray:
     """The 4 x 4 grid of tiles.  (4 * TILE, 4 * TILE, 3) uint8"""
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401  registers the env ids
     from onevla.sim import contracts as C
     from onevla.sim.bridge.expert import BridgeExpert
     from onevla.sim.bridge.tasks import TASKS
+    from onevla.sim.registry import make
 
     rows = []
     for task in TASKS.values():
-        env = gym.make(task.env_id(), split="train", randomization="full", image_size=TILE)
+        env = make(task.env_id(), split="train", randomization="full", image_size=TILE)
         base = env.unwrapped
         obs, _ = env.reset(seed=SEED)
         expert = BridgeExpert(base)

@@ -46,7 +46,7 @@ def dataset_texts(root: Path) -> list[str]:
 
 def record_corpus(out: Path, episodes: int, suites: tuple[str, ...]) -> list[Path]:
     from onevla.sim.recording.generate import GenerateConfig, generate
-    from onevla.sim.suites import SUITES
+    from onevla.sim.registry import SUITES
 
     roots = []
     for name in suites or tuple(SUITES):

@@ -43,7 +43,7 @@ def _short_id(env_id: str) -> str:
 def _resolve_env_id(task: str) -> str:
     """An env id from an env id, a short id (`_short_id`) or a task name of any suite; an unknown one lists
     the valid env ids."""
-    from onevla.sim.suites import SUITES
+    from onevla.sim.registry import SUITES
 
     for suite in SUITES.values():
         for env_id in suite.env_ids:
@@ -62,7 +62,7 @@ def _resolve_env_id(task: str) -> str:
 
 def _is_navigation(env_id: str) -> bool:
     from onevla.sim import contracts as C
-    from onevla.sim.suites import suite_of
+    from onevla.sim.registry import suite_of
 
     return suite_of(env_id).task_type == C.TASK_NAVI
 
@@ -98,7 +98,7 @@ class ViewConfig:
         if (self.task is None) == (self.dataset is None):
             raise ConfigError("give exactly one of --task ENV_ID and --dataset DIR")
         if self.task is not None:
-            from onevla.sim.suites import suite_of
+            from onevla.sim.registry import suite_of
 
             suite_of(_resolve_env_id(self.task)).check_env_kwargs({"split": self.split})
         if self.dataset is not None and not (Path(self.dataset) / "meta" / "info.json").is_file():
@@ -131,15 +131,13 @@ class _Episode:
 
 
 def _rollout(config: ViewConfig) -> _Episode:
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401  registers the env ids
     from onevla.eval.policies import make_policy
     from onevla.sim import contracts as C
+    from onevla.sim.registry import make
 
     env_id = _resolve_env_id(config.task)
     # One small camera; the page's egocentric frames are rendered apart, at their own size.
-    env = gym.make(env_id, split=config.split, image_size=56, cameras=_cameras(_is_navigation(env_id)))
+    env = make(env_id, split=config.split, image_size=56, cameras=_cameras(_is_navigation(env_id)))
     base = env.unwrapped
     obs, _ = env.reset(seed=config.seed)
     policy = make_policy(config.policy)

@@ -31,7 +31,7 @@ from onevla.sim.bridge.scene import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_PO
 from onevla.sim.bridge.tasks import get_task
 from onevla.sim.divergence import diverged, warning_counts
 from onevla.sim.gl import shadowless_renderer
-from onevla.sim.registration import env_config
+from onevla.sim.registry import env_config
 from onevla.sim.robots.widowx import READY_ARM_Q, add_keyframes, robot_only_spec
 
 CONTROL_HZ = 5

@@ -450,7 +450,7 @@ def geometry_mismatch(episodes: list[dict]) -> str | None:
     rows, decoded (`DatasetReader.episodes`, `DatasetWriter.episodes_meta()`) or as stored. A scene
     description without the version field is version 1; an episode of an unknown suite is left to the
     format checks."""
-    from onevla.sim.suites import SUITES
+    from onevla.sim.registry import SUITES
 
     old: dict[tuple[str, int], list[int]] = {}  # (suite, recorded version) -> episode indices
     for index, ep in enumerate(episodes):

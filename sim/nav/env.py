@@ -35,7 +35,7 @@ from onevla.sim.nav.episodes import NavEpisode, sample_episode
 from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
 from onevla.sim.nav.scene import CEILING_GROUP, PHYSICS_DT
 from onevla.sim.nav.world import World, check_split, load_world
-from onevla.sim.registration import env_config
+from onevla.sim.registry import env_config
 from onevla.sim.robots.diffdrive import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
 
 CONTROL_DECIMATION = 8  # physics steps per wheel-controller update (25 Hz control on 200 Hz physics)

@@ -30,7 +30,7 @@ from onevla.errors import ConfigError
 from onevla.processes import process_pool, stop_on_sigterm
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
-from onevla.sim.suites import get_suite
+from onevla.sim.registry import get_suite
 
 GENERATION_META = "meta/generation.json"  # our sidecar: the command's config and the failed items
 
@@ -39,7 +39,7 @@ GENERATION_META = "meta/generation.json"  # our sidecar: the command's config an
 class GenerateConfig:
     """What to record and where; the resolved config is saved in the dataset's meta/generation.json."""
 
-    suite: str = "bridge"  # a suite in onevla.sim.suites.SUITES; one dataset per suite and robot
+    suite: str = "bridge"  # a suite in onevla.sim.registry.SUITES; one dataset per suite and robot
     tasks: tuple[str, ...] = ()  # restrict to these tasks (env ids or task names); empty: the whole suite
     episodes: int = 50  # attempts per task (seeds seed .. seed + episodes - 1); failures are not written
     workers: int = 1  # recording processes (spawned); 1 records in this process
@@ -104,13 +104,12 @@ class GenerateConfig:
 
 def dataset_spec(config: GenerateConfig) -> S.DatasetSpec:
     """The schema of the suite's dataset at this config's image size (from a real env, so it cannot drift)."""
-    import gymnasium as gym
     import mujoco
 
-    import onevla.sim.registration  # noqa: F401 (registers the env ids)
+    from onevla.sim.registry import make
 
     suite = get_suite(config.suite)
-    env = gym.make(suite.env_ids[0], **config.env_kwargs())
+    env = make(suite.env_ids[0], **config.env_kwargs())
     try:
         base = env.unwrapped
         n_state = mujoco.mj_stateSize(base.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
@@ -136,16 +135,14 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     called at every step, whose action is executed instead of the expert's; `driven` says whether its own
     policy chose it. The frames keep the expert's labels; the episode is kept whatever its outcome, and its
     metrics record the round (`policy`, `beta`) and the share of steps the policy drove (`policy_share`)."""
-    import gymnasium as gym
-
-    import onevla.sim.registration  # noqa: F401
     from onevla.sim.bridge.vqa import questions_for_frame
     from onevla.sim.data.writer import encode_episode
+    from onevla.sim.registry import make
 
     suite = get_suite(config.suite)
     key = (env_id, *sorted(config.env_kwargs().items()))
     if key not in _ENVS:
-        _ENVS[key] = gym.make(env_id, **config.env_kwargs())
+        _ENVS[key] = make(env_id, **config.env_kwargs())
     env = _ENVS[key]
     base = env.unwrapped
     obs, info = env.reset(seed=seed)

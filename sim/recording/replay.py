@@ -26,10 +26,9 @@ def episode_env(
     episode's stored states.  -> (env, states (T, n) float64). The caller closes the env.
 
     Restore frame t with `set_frame(env, states[t])`."""
-    import gymnasium as gym
     import mujoco
 
-    import onevla.sim.registration  # noqa: F401  registers the env ids
+    from onevla.sim.registry import make
 
     if not 0 <= episode_index < reader.num_episodes:
         raise IndexError(f"episode {episode_index} out of range [0, {reader.num_episodes})")
@@ -53,7 +52,7 @@ def episode_env(
         options["config_index"] = layout["config_index"]
 
     states = reader.episode(episode_index, decode_images=False)[S.SIM_STATE]  # (T, n) float64
-    env = gym.make(ep[S.EP_ENV_ID], **config)
+    env = make(ep[S.EP_ENV_ID], **config)
     base = env.unwrapped
     env.reset(seed=int(scene["episode_seed"]), options=options)
     needed = mujoco.mj_stateSize(base.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)

@@ -8,7 +8,7 @@ import numpy as np
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.writer import DatasetWriter, encode_episode
-from onevla.sim.suites import SUITES
+from onevla.sim.registry import SUITES
 
 TINY_SPEC = S.DatasetSpec(
     suite="bridge",

@@ -24,11 +24,9 @@ def _config(tmp_path, **kw) -> EvalConfig:
 
 @pytest.fixture(scope="module")
 def carrot_env():
-    import gymnasium as gym
+    from onevla.sim.registry import make
 
-    import onevla.sim.registration  # noqa: F401  (registers the OneVLA envs)
-
-    env = gym.make(TASK, split="benchmark", cameras=(C.CAM_THIRD_PERSON,))
+    env = make(TASK, split="benchmark", cameras=(C.CAM_THIRD_PERSON,))
     yield env
     env.close()
 

@@ -18,7 +18,7 @@ from onevla.eval.gate import (
     write_junit,
 )
 from onevla.eval.report import wilson_interval
-from onevla.sim.suites import SUITES
+from onevla.sim.registry import SUITES
 from onevla.tools.cli import main
 
 CARROT = "OneVLA/WidowX-PutCarrotOnPlate-v0"

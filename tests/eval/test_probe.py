@@ -10,7 +10,7 @@ import pytest
 from onevla.errors import ConfigError
 from onevla.eval.probe import ProbeConfig, fit_first_action, probe
 from onevla.sim import contracts as C
-from onevla.sim.suites import get_suite
+from onevla.sim.registry import get_suite
 from onevla.train.config import TrainConfig
 from onevla.train.trainer import train
 

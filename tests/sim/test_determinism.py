@@ -6,7 +6,7 @@ import pytest
 
 from onevla.sim import contracts as C
 from onevla.sim.bridge.expert import BridgeExpert, ExpertConfig
-from onevla.sim.suites import SUITES
+from onevla.sim.registry import SUITES
 
 BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
 SPLITS = ("benchmark", "train")

@@ -12,7 +12,7 @@ from dm_env import test_utils
 from onevla.errors import ActionError, ConfigError
 from onevla.sim import contracts as C
 from onevla.sim import dm_adapter
-from onevla.sim.suites import SUITES
+from onevla.sim.registry import SUITES
 
 ENV_IDS = tuple(env_id for suite in SUITES.values() for env_id in suite.env_ids)
 # env id -> C.TASK_NAVI or C.TASK_MANI
@@ -188,7 +188,7 @@ def test_bad_action_gets_the_env_error_and_the_episode_goes_on(make_dm, env_id):
 
 
 def test_unknown_env_id_lists_the_valid_ones():
-    with pytest.raises(ConfigError, match=r"valid: .*OneVLA/Nav-R2R-v0"):
+    with pytest.raises(ConfigError, match=r"valid ids: .*OneVLA/Nav-R2R-v0"):
         dm_adapter.make("OneVLA/WidowX-PutBananaInBowl-v0")
 
 

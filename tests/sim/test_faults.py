@@ -6,7 +6,7 @@ import pytest
 
 import onevla.sim.bridge.controller
 from onevla.errors import EpisodeEndedError
-from onevla.sim.suites import SUITES
+from onevla.sim.registry import SUITES
 
 BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"

@@ -13,7 +13,7 @@ import pytest
 
 from onevla.errors import SceneError
 from onevla.sim import contracts as C
-from onevla.sim.suites import SUITES
+from onevla.sim.registry import SUITES
 from onevla.sim.viewer import nav as mn
 from onevla.sim.viewer import scene as ms
 

@@ -13,7 +13,7 @@ from onevla.sim import contracts as C
 from onevla.sim.nav.episodes import NavEpisode
 from onevla.sim.nav.house import DOOR_WIDTH, WALL_HALF, Door, House, Room
 from onevla.sim.nav.world import build_world
-from onevla.sim.registration import NAV_ENV_IDS
+from onevla.sim.registry import NAV_ENV_IDS
 from onevla.sim.robots.diffdrive import CHASSIS_RADIUS
 
 FAST = {"image_size": 56}

@@ -240,7 +240,7 @@ def test_source_resting_on_target_is_on_target_under_the_simpler_protocol(shared
 def test_generate_records_under_the_default_protocol(tmp_path):
     """`onevla generate` has no protocol field: its envs take the default, onevla, at generate's own cap."""
     from onevla.sim.recording.generate import GenerateConfig
-    from onevla.sim.suites import get_suite
+    from onevla.sim.registry import get_suite
 
     config = GenerateConfig(tasks=("PutEggplantInBasket",), out=str(tmp_path / "data"))
     env_config = get_suite("bridge").env_config(config.items()[0][0], config)

@@ -14,8 +14,7 @@ from onevla.sim import contracts as C
 from onevla.sim.bridge.env import BridgeEnv, BridgeEnvConfig
 from onevla.sim.bridge.tasks import TASKS
 from onevla.sim.nav.env import NavEnvConfig
-from onevla.sim.registration import NAV_ENV_IDS
-from onevla.sim.suites import SUITES
+from onevla.sim.registry import NAV_ENV_IDS, SUITES
 
 BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
@@ -133,3 +132,23 @@ def test_step_before_the_first_reset_is_a_clear_error(make_env, env_id):
     u = make_env(env_id, **_small(env_id)).unwrapped  # unwrapped: gym.make's order wrapper checks this too
     with pytest.raises(EpisodeEndedError, match=r"before the first reset\(\)"):
         u.step(_valid_action(env_id))
+
+
+def test_importing_onevla_sim_registers_every_env_id():
+    """The convention of ale_py and gymnasium_robotics: no side-effect import of a submodule is needed."""
+    import subprocess
+    import sys
+
+    code = "import gymnasium, onevla.sim as s; print(set(s.registry.env_ids()) <= set(gymnasium.registry))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "True", out.stderr[-2000:]
+
+
+def test_make_of_an_unknown_id_names_the_closest_and_lists_the_valid_ones():
+    from onevla.sim import registry
+
+    with pytest.raises(ConfigError) as exc:
+        registry.make("OneVLA/WidowX-PutCarotOnPlate-v0")
+    assert "did you mean 'OneVLA/WidowX-PutCarrotOnPlate-v0'" in str(exc.value)
+    assert all(env_id in str(exc.value) for env_id in registry.env_ids())
+    assert set(registry.env_ids()) == {*BRIDGE_ENV_IDS, *NAV_ENV_IDS}

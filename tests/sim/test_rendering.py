@@ -20,7 +20,7 @@ _SCRIPT = """
 import json, os
 try:
     import gymnasium as gym
-    import onevla.sim.registration
+    import onevla.sim
     env = gym.make("OneVLA/WidowX-PutCarrotOnPlate-v0", image_size=56, cameras=("third_person",))
     obs, _ = env.reset(seed=0)
     image = obs["images"]["third_person"]
@@ -70,12 +70,12 @@ def test_backend_whose_library_is_missing_is_a_render_error_naming_the_variable(
 
 def test_a_model_can_share_the_process_with_the_renderer():
     """Rendering with Mesa's software GL and then importing torchvision (as an eval worker does) must not
-    crash: onevla.sim loads Triton before the first GL context (sim/gl.py)."""
+    crash: the renderer loads Triton before the first GL context (sim/gl.py)."""
     import subprocess
     import sys
 
     code = (
-        "import gymnasium as gym, onevla.sim.registration\n"
+        "import gymnasium as gym, onevla.sim\n"
         "env = gym.make('OneVLA/WidowX-PutCarrotOnPlate-v0', image_size=56)\n"
         "env.reset(seed=0)\n"
         "env.close()\n"

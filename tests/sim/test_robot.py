@@ -39,7 +39,7 @@ def test_compiled_joint_range_matches_robots_md_in_radians(robot, joint):
 
 def test_robot_and_every_scene_use_implicitfast_at_500_hz(robot, shared_env):
     """The stiff servos diverge under Euler: the robot model and every env's scene."""
-    from onevla.sim.suites import SUITES
+    from onevla.sim.registry import SUITES
 
     model, _ = robot
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST

@@ -1,16 +1,53 @@
-"""Suites: named groups of envs with what it takes to evaluate them and to record demonstrations of them.
+"""The registry: every OneVLA env id, its suite, and its gymnasium registration, in one table.
 
-One registry for eval (`onevla eval --suite`) and data generation (`onevla generate --suite`); one dataset
-per suite and robot: `bridge` (the WidowX manipulation tasks), `r2r` and `rxr` (navigation, one env each).
+A suite is a named group of envs with what it takes to evaluate them and to record demonstrations of them:
+`bridge` (the WidowX manipulation tasks), `r2r` and `rxr` (navigation, one env each); one dataset per suite
+and robot. `onevla eval --suite` and `onevla generate --suite` read it, and so do the report and the
+rollouts (a suite's result keys).
+
+Importing `onevla.sim` registers every env id with gymnasium under the `OneVLA` namespace (idempotently,
+the convention of ale_py and gymnasium_robotics), so `gymnasium.make("OneVLA/WidowX-PutCarrotOnPlate-v0")`
+works after any `onevla.sim` import, and `gymnasium.make("onevla.sim:OneVLA/Nav-R2R-v0")` lets gymnasium
+import it. `make(env_id, **kwargs)` is the same call with an unknown id refused by a clear error that lists
+the valid ones. Keywords are fields of the env's config dataclass (`env_config` checks them).
 """
 
+import dataclasses
+import difflib
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from onevla.errors import ConfigError
 from onevla.sim import contracts as C
-from onevla.sim.registration import NAV_ENV_IDS, bridge_env_ids, env_config
+from onevla.sim.bridge.tasks import TASKS
+
+BRIDGE_ENTRY_POINT = "onevla.sim.bridge.env:BridgeEnv"
+NAV_ENTRY_POINT = "onevla.sim.nav.env:NavEnv"
+# Navigation: one env per instruction style; split and turn angle are keyword options.
+NAV_ENV_IDS = {"OneVLA/Nav-R2R-v0": "r2r", "OneVLA/Nav-RxR-v0": "rxr"}  # env id -> style
+
+
+def bridge_env_ids() -> dict[str, str]:
+    """Env id -> task name for the WidowX Bridge suite."""
+    return {task.env_id("WidowX"): name for name, task in TASKS.items()}
+
+
+def env_config(config_cls: type, kwargs: dict):
+    """`config_cls(**kwargs)`, the config of an env built with `gymnasium.make(env_id, **kwargs)`; a keyword
+    that is not one of its fields is a ConfigError naming it and listing the valid fields (the dataclass
+    itself would raise a bare TypeError)."""
+    fields = [f.name for f in dataclasses.fields(config_cls)]
+    unknown = [key for key in kwargs if key not in fields]
+    if unknown:
+        close = {key: difflib.get_close_matches(key, fields, n=1) for key in unknown}
+        hints = "".join(f" ({key!r}: did you mean {match[0]!r}?)" for key, match in close.items() if match)
+        raise ConfigError(
+            f"unknown keyword{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} for "
+            f"{config_cls.__name__}{hints}; valid fields: {', '.join(fields)}"
+        )
+    return config_cls(**kwargs)
 
 
 @dataclass(frozen=True)
@@ -61,8 +98,6 @@ class Suite:
 
     def select(self, tasks: tuple[str, ...] = ()) -> tuple[str, ...]:
         """The env ids named by `tasks` (env ids or task names), in the order given; all of them if empty."""
-        from onevla.errors import ConfigError
-
         chosen = []
         for t in tasks:
             match = [e for e in self.env_ids if t in (e, task_name(e))]
@@ -162,8 +197,6 @@ SUITES: dict[str, Suite] = {
 
 def suite_of(env_id: str) -> Suite:
     """The suite an env id belongs to."""
-    from onevla.errors import ConfigError
-
     for suite in SUITES.values():
         if env_id in suite.env_ids:
             return suite
@@ -172,8 +205,43 @@ def suite_of(env_id: str) -> Suite:
 
 def get_suite(name: str) -> Suite:
     """The suite called `name`; an unknown name is a clear error listing the valid ones."""
-    from onevla.errors import ConfigError
-
     if name not in SUITES:
         raise ConfigError(f"unknown suite {name!r}; valid suites: {', '.join(SUITES)}")
     return SUITES[name]
+
+
+def env_ids() -> tuple[str, ...]:
+    """Every OneVLA env id, suite by suite."""
+    return tuple(env_id for suite in SUITES.values() for env_id in suite.env_ids)
+
+
+def check_env_id(env_id: str) -> None:
+    """Raise a ConfigError naming the closest valid id and listing them all unless `env_id` is a OneVLA env
+    id (gymnasium's own error names only its namespace's ids)."""
+    if env_id not in env_ids():
+        close = difflib.get_close_matches(env_id, env_ids(), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"unknown env id {env_id!r}{hint}; valid ids: {', '.join(env_ids())}")
+
+
+def make(env_id: str, **kwargs):
+    """`gymnasium.make(env_id, **kwargs)` for a OneVLA env id, a clear error for any other (check_env_id)."""
+    import gymnasium as gym
+
+    check_env_id(env_id)
+    return gym.make(env_id, **kwargs)
+
+
+def register_envs() -> None:
+    """Register every env id with gymnasium (idempotent); `onevla.sim` calls it on import."""
+    import gymnasium as gym
+
+    entry_points = {**dict.fromkeys(SUITES["bridge"].env_ids, BRIDGE_ENTRY_POINT),
+                    **dict.fromkeys(NAV_ENV_IDS, NAV_ENTRY_POINT)}  # fmt: skip
+    keywords = {**{e: {"task": t} for e, t in bridge_env_ids().items()},
+                **{e: {"style": s} for e, s in NAV_ENV_IDS.items()}}  # fmt: skip
+    for env_id in env_ids():
+        if env_id not in gym.registry:
+            # Each env truncates at its own max_steps (a field of its config), so no TimeLimit wrapper.
+            gym.register(env_id, entry_point=entry_points[env_id], kwargs=keywords[env_id],
+                         max_episode_steps=None, disable_env_checker=True)  # fmt: skip
