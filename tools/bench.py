@@ -205,7 +205,7 @@ class _BareStep:
 
         t_bare = bare() if bare_first else 0.0
         t0 = time.perf_counter()
-        env._render(camera)
+        env.render_camera(camera)
         t_env = time.perf_counter() - t0
         return t_env, t_bare if bare_first else bare()
 
@@ -422,7 +422,7 @@ def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:
             frames = []
             for _ in range(RENDER_REPS):
                 t0 = time.perf_counter()
-                base._render(C.CAM_EGO)
+                base.render_camera(C.CAM_EGO)
                 frames.append(time.perf_counter() - t0)
             if block == 0:
                 continue

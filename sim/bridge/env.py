@@ -27,10 +27,10 @@ from onevla.sim.bridge.layouts import (
     sample_layout,
 )
 from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS
-from onevla.sim.bridge.scene import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, _look_at_quat, build_scene
+from onevla.sim.bridge.scene import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, build_scene, look_at_quat
 from onevla.sim.bridge.tasks import get_task
 from onevla.sim.divergence import diverged, warning_counts
-from onevla.sim.gl import shadowless_renderer
+from onevla.sim.env import SimEnv
 from onevla.sim.registry import env_config
 from onevla.sim.robots.widowx import READY_ARM_Q, add_keyframes, robot_only_spec
 
@@ -103,15 +103,17 @@ class _EpisodeTrack:
     ended: str | None = None  # "terminated" or "truncated" once a step returned it: step refuses until reset
 
 
-class BridgeEnv(gym.Env):
+class BridgeEnv(SimEnv):
     """A Bridge pick-and-place task with the 11-dim unified action; navigation dims are ignored."""
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+    task_type = C.TASK_MANI
+    view_camera = C.CAM_THIRD_PERSON
 
     def __init__(self, **kwargs):
         self.config = env_config(BridgeEnvConfig, kwargs)
+        super().__init__()
         self.task = get_task(self.config.task)
-        self.render_mode = self.config.render_mode
         spec, self.arm = build_scene(self.task)
         self.mj_spec = spec  # (gymnasium's Env.spec is the registration's EnvSpec)
         self.model = add_keyframes(spec, self.arm)
@@ -123,9 +125,6 @@ class BridgeEnv(gym.Env):
             "light_pos": self.model.light_pos.copy(),
             "light_diffuse": self.model.light_diffuse.copy(),
         }
-        self._renderer: mujoco.Renderer | None = None
-        self.layout: EpisodeLayout | None = None
-        self.episode_seed: int | None = None
         self._track = _EpisodeTrack(ended=C.EPISODE_NOT_STARTED)
 
         size = self.config.image_size
@@ -187,7 +186,7 @@ class BridgeEnv(gym.Env):
         else:
             layout = sample_layout(self.task, self.config.randomization, rng)
         self._apply_layout(layout)
-        return self._observation(), self._info(IKResult(True, None, 0.0, 0.0))
+        return self.observation(), self._info(IKResult(True, None, 0.0, 0.0))
 
     def step(self, action):
         if self._track.ended is not None:
@@ -228,17 +227,7 @@ class BridgeEnv(gym.Env):
         if terminated or truncated:
             self._track.ended = "terminated" if terminated else "truncated"
         reward = float(info[C.INFO_SUCCESS])
-        return self._observation(), reward, terminated, truncated, info
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return self._render(C.CAM_THIRD_PERSON)
-        return None
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        return self.observation(), reward, terminated, truncated, info
 
     # --- episode setup ----------------------------------------------------------------------------------
     def _apply_layout(self, layout: EpisodeLayout) -> None:
@@ -257,7 +246,7 @@ class BridgeEnv(gym.Env):
         m.light_pos[self._key_light] += layout.light_offset
         cam_pos = np.array(THIRD_PERSON_POS) + layout.camera_offset
         m.cam_pos[self._cam_third] = cam_pos
-        m.cam_quat[self._cam_third] = _look_at_quat(
+        m.cam_quat[self._cam_third] = look_at_quat(
             cam_pos, np.array(THIRD_PERSON_LOOKAT) + layout.lookat_offset
         )
 
@@ -355,13 +344,6 @@ class BridgeEnv(gym.Env):
             out += [focal * x / -z, -focal * y / -z]
         return np.array(out, np.float32)
 
-    def physics_state(self) -> np.ndarray:
-        """The full physics state (`mj_getState`, FULLPHYSICS): what a replay restores.  (n,) float64"""
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        out = np.empty(mujoco.mj_stateSize(self.model, spec))
-        mujoco.mj_getState(self.model, self.data, out, spec)
-        return out
-
     def state(self) -> np.ndarray:
         """The state vector laid out in `contracts` (float32, base frame)."""
         s = np.zeros(C.STATE_DIM, dtype=np.float32)
@@ -371,20 +353,6 @@ class BridgeEnv(gym.Env):
         s[C.STATE_EE_POS] = self.tcp_pos()
         s[C.STATE_GRIPPER_OPENING] = self.arm.opening(self.data.qpos[self._finger_qadr[0]])
         return s
-
-    def _observation(self) -> dict:
-        return {
-            C.OBS_IMAGES: {cam: self._render(cam) for cam in self.config.cameras},
-            C.OBS_INSTRUCTION: self.layout.instruction,
-            C.OBS_STATE: self.state(),
-            C.OBS_TASK: C.TASK_MANI,
-        }
-
-    def _render(self, camera: str) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = shadowless_renderer(self.model, self.config.image_size)
-        self._renderer.update_scene(self.data, camera=camera)
-        return self._renderer.render()
 
     # --- metrics ----------------------------------------------------------------------------------------
     def _contacts_of(self, body: int) -> set[int]:

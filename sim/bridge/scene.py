@@ -27,7 +27,7 @@ THIRD_PERSON_FOVY = 45.0  # [deg] MuJoCo's camera fovy is always in degrees
 WRIST_FOVY = 75.0  # [deg]
 
 
-def _look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """Quaternion (w, x, y, z) of a MuJoCo camera at `pos` looking at `target` (cameras look along -z)."""
     forward = np.asarray(target, float) - np.asarray(pos, float)
     forward /= np.linalg.norm(forward)
@@ -107,7 +107,7 @@ def build_scene(
     world.add_camera(
         name=CAM_THIRD_PERSON,
         pos=list(THIRD_PERSON_POS),
-        quat=list(_look_at_quat(THIRD_PERSON_POS, THIRD_PERSON_LOOKAT)),
+        quat=list(look_at_quat(THIRD_PERSON_POS, THIRD_PERSON_LOOKAT)),
         fovy=THIRD_PERSON_FOVY,
     )
 

@@ -29,7 +29,7 @@ import numpy as np
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.divergence import diverged, warning_counts
-from onevla.sim.gl import shadowless_renderer
+from onevla.sim.env import SimEnv
 from onevla.sim.nav import metrics as M
 from onevla.sim.nav.episodes import NavEpisode, sample_episode
 from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
@@ -137,25 +137,24 @@ class _Track:
     reference: np.ndarray = field(default_factory=lambda: np.zeros((1, 2)))
 
 
-class NavEnv(gym.Env):
+class NavEnv(SimEnv):
     """Instruction-following navigation with the 11-dim unified action; manipulation dims are ignored.
     Dims 0-3 must be non-negative with one strictly largest value, whose command runs (see the module
     docstring and `contracts.nav_command`)."""
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 2}
     task_type = C.TASK_NAVI
+    view_camera = C.CAM_EGO
+    scene_option = EGO_SCENE_OPTION
 
     def __init__(self, **kwargs):
         self.config = env_config(NavEnvConfig, kwargs)
-        self.render_mode = self.config.render_mode
+        super().__init__()
         self.commands = CommandConfig(turn_deg=float(self.config.turn_deg))
         self.controller = CommandController(self.commands)
         self.world: World | None = None
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
-        self._renderer: mujoco.Renderer | None = None
-        self.layout: NavTask | None = None
-        self.episode_seed: int | None = None
         self._field: np.ndarray | None = None
         self._track = _Track(ended=C.EPISODE_NOT_STARTED)
         self.ctrl_log: list | None = (
@@ -210,7 +209,7 @@ class NavEnv(gym.Env):
             )
         self._track = _Track(cap=cap, last_xy=xy, reference=reference, dtw=M.DTWAccumulator(reference))
         self._update_metrics(xy)
-        return self._observation(), self._info()
+        return self.observation(), self._info()
 
     def step(self, action):
         track = self._track
@@ -242,17 +241,7 @@ class NavEnv(gym.Env):
         if terminated or truncated:
             track.ended = "terminated" if terminated else "truncated"
         info = self._info(done=terminated or truncated)
-        return self._observation(), float(info[C.INFO_SUCCESS]), terminated, truncated, info
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return self._render(C.CAM_EGO)
-        return None
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        return self.observation(), float(info[C.INFO_SUCCESS]), terminated, truncated, info
 
     # --- the world ---------------------------------------------------------------------------------------
     def _set_world(self, world: World) -> None:
@@ -334,30 +323,9 @@ class NavEnv(gym.Env):
             self._track.diverged = True
 
     # --- observation, metrics ---------------------------------------------------------------------------
-    def physics_state(self) -> np.ndarray:
-        """The full physics state (`mj_getState`, FULLPHYSICS): what a replay restores.  (n,) float64"""
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        out = np.empty(mujoco.mj_stateSize(self.model, spec))
-        mujoco.mj_getState(self.model, self.data, out, spec)
-        return out
-
     def state(self) -> np.ndarray:
         """The state vector: zeros for navigation (contracts.py: VLN-CE agents get no pose)."""
         return np.zeros(C.STATE_DIM, dtype=np.float32)
-
-    def _observation(self) -> dict:
-        return {
-            C.OBS_IMAGES: {cam: self._render(cam) for cam in self.config.cameras},
-            C.OBS_INSTRUCTION: self.layout.instruction,
-            C.OBS_STATE: self.state(),
-            C.OBS_TASK: C.TASK_NAVI,
-        }
-
-    def _render(self, camera: str) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = shadowless_renderer(self.model, self.config.image_size)
-        self._renderer.update_scene(self.data, camera=camera, scene_option=EGO_SCENE_OPTION)
-        return self._renderer.render()
 
     def _update_metrics(self, xy: tuple[float, float]) -> None:
         track = self._track

@@ -21,7 +21,7 @@ import numpy as np
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.sim.nav.instructions import piece_name
-from onevla.sim.nav.navgrid import _MOVES
+from onevla.sim.nav.navgrid import MOVES
 from onevla.sim.robots.diffdrive import CHASSIS_RADIUS
 
 _TURN_WORD = {C.NAV_TURN_LEFT_INDEX: "left", C.NAV_TURN_RIGHT_INDEX: "right"}
@@ -93,7 +93,7 @@ class NavExpert:
         points, travelled = [grid.centre(i, j)], 0.0
         while travelled < length:
             best, nxt = field[i, j], None
-            for di, dj, step in _MOVES:
+            for di, dj, step in MOVES:
                 a, b = i + di, j + dj
                 if 0 <= a < H and 0 <= b < W and field[a, b] < best - 1e-12:
                     best, nxt, hop = field[a, b], (a, b), step

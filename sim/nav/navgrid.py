@@ -26,7 +26,7 @@ RESOLUTION = 0.1  # [m] cell size
 PLAN_MARGIN = 0.08  # [m] beyond the chassis radius, kept free by plans (the base is not a point)
 HEIGHT_BAND = (0.02, CAMERA_HEIGHT + 0.05)  # [m] obstacles that reach into this band block the base
 # 16-connected moves: (di, dj, length in cells)
-_MOVES = [
+MOVES = [
     (di, dj, float(np.hypot(di, dj)))
     for di in (-2, -1, 0, 1, 2)
     for dj in (-2, -1, 0, 1, 2)
@@ -153,7 +153,7 @@ class NavGrid:
         H, W = field.shape
         while True:
             best, nxt = field[i, j], None
-            for di, dj, _ in _MOVES:
+            for di, dj, _ in MOVES:
                 a, b = i + di, j + dj
                 if 0 <= a < H and 0 <= b < W and field[a, b] < best - 1e-12:
                     best, nxt = field[a, b], (a, b)
@@ -186,7 +186,7 @@ def _wavefront(D: np.ndarray, nav: np.ndarray, res: float) -> np.ndarray:
     D[~nav] = np.inf
     while True:
         before = D.copy()
-        for di, dj, length in _MOVES:
+        for di, dj, length in MOVES:
             # D[i, j] <- min(D[i, j], D[i + di, j + dj] + length), between navigable cells only (a value
             # never passes through a blocked cell, not even within one sweep)
             src = D[max(di, 0) : H + min(di, 0), max(dj, 0) : W + min(dj, 0)]

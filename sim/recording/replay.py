@@ -90,7 +90,7 @@ def replay_episode(
         for t, state in enumerate(states):
             set_frame(env, state)
             for cam in out:
-                out[cam][t] = base._render(cam)
+                out[cam][t] = base.render_camera(cam)
         return out
     finally:
         env.close()
