@@ -1,8 +1,8 @@
-"""Visual question answering from simulator truth: questions about the current frame of a Bridge env, with
-answers right by construction, for the vision-language loss to mix in (stage 1 of the curriculum trains
-manipulation + VQA, `train/config.py`).
+"""Bridge's visual question answering from simulator truth: questions about the current frame of a Bridge
+env, with answers right by construction (what the worlds share, the item and the frame's questions, is
+sim/vqa.py).
 
-Each question type is one function `(env, rng) -> VQAItem | None` in the one registry `VQA_TYPES`. A type
+Each question type is one function `(env, rng) -> VQAItem | None` in the registry `BRIDGE_VQA_TYPES`. A type
 returns None when it does not apply to the frame (nothing to compare) or when its answer would be
 arguable: two objects within `SIDE_MARGIN` of each other along the axis asked about, a distance within
 `ROUNDING_MARGIN` of a whole-centimetre rounding edge, a gripper near half open, a colour about as close to
@@ -16,15 +16,14 @@ the reference points of the success rule (sim/bridge/objects.py): box centres, t
 """
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
-from onevla.errors import ConfigError, DataError
 from onevla.sim import contracts as C
 from onevla.sim.bridge.env import SUCCESS_XY_MARGIN, BridgeEnv
 from onevla.sim.bridge.language import object_words
 from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS
+from onevla.sim.vqa import VQAItem
 
 SIDE_MARGIN = 0.02  # [m] two positions must differ by more than this along the axis a question compares
 ROUNDING_MARGIN = 0.001  # [m] a distance this close to a half centimetre (a rounding edge) is not asked
@@ -55,22 +54,6 @@ PALETTE: dict[str, tuple[float, float, float]] = {
 _PALETTE_RGB = np.array(list(PALETTE.values()))  # (n_colours, 3)
 _CONTAINERS = ("basket",)  # targets that the source goes *in*, not on
 YES, NO = "yes", "no"
-
-
-@dataclass(frozen=True)
-class VQAItem:
-    """One question about one frame and its answer from sim truth."""
-
-    question_type: str  # a key of VQA_TYPES
-    question: str  # ends with "?"
-    answer: str  # short: "yes"/"no", a colour word, a number with unit ("about 7 cm"), an object name
-
-    def __post_init__(self):
-        types = {**VQA_TYPES, **_nav_types()}
-        if self.question_type not in types:
-            raise DataError(f"unknown VQA question type {self.question_type!r}; types: {', '.join(types)}")
-        if not self.question.endswith("?") or not self.answer:
-            raise DataError(f"a VQA item needs a question ending in '?' and an answer; got {self!r}")
 
 
 # --- sim truth the questions read ------------------------------------------------------------------------
@@ -316,7 +299,7 @@ def side_of_gripper(env: BridgeEnv, rng: np.random.Generator) -> VQAItem | None:
     return VQAItem("side_of_gripper", question, "left" if dy > 0 else "right")
 
 
-VQA_TYPES: dict[str, Callable[[BridgeEnv, np.random.Generator], VQAItem | None]] = {
+BRIDGE_VQA_TYPES: dict[str, Callable[[BridgeEnv, np.random.Generator], VQAItem | None]] = {
     "object_colour": object_colour,
     "left_or_right": left_or_right,
     "closer_to_robot": closer_to_robot,
@@ -331,36 +314,3 @@ VQA_TYPES: dict[str, Callable[[BridgeEnv, np.random.Generator], VQAItem | None]]
     "task_instruction": task_instruction,
     "side_of_gripper": side_of_gripper,
 }
-
-
-def _nav_types() -> dict:
-    """The navigation envs' question types (sim/nav/vqa.py), imported on first use."""
-    from onevla.sim.nav.vqa import NAV_VQA_TYPES
-
-    return NAV_VQA_TYPES
-
-
-def vqa_types_for(env) -> dict:
-    """The question-type registry of an env: the navigation one for a navigation env, else Bridge's."""
-    return _nav_types() if getattr(env.unwrapped, "task_type", C.TASK_MANI) == C.TASK_NAVI else VQA_TYPES
-
-
-def questions_for_frame(env, rng: np.random.Generator, n: int | None = None) -> list[VQAItem]:
-    """Questions about the env's current frame. `n=None`: one item of every type that applies, in registry
-    order; else `n` distinct types drawn with `rng` (fewer where fewer apply). Deterministic given the rng
-    state and the sim state. `env` is a BridgeEnv, a NavEnv, or a wrapper of one."""
-    env = env.unwrapped
-    registry = vqa_types_for(env)
-    names = list(registry)
-    if n is not None:
-        if not 1 <= n <= len(names):
-            raise ConfigError(f"n must be None or in [1, {len(names)}] (the number of VQA types); got {n}")
-        names = [names[i] for i in rng.permutation(len(names))]
-    items: list[VQAItem] = []
-    for name in names:
-        item = registry[name](env, rng)
-        if item is not None:
-            items.append(item)
-        if n is not None and len(items) == n:
-            break
-    return items

@@ -16,11 +16,11 @@ import mujoco
 import numpy as np
 
 from onevla.assets.furniture import FURNITURE, SAID_COLOUR
-from onevla.sim.bridge.vqa import VQAItem
 from onevla.sim.nav.house import DOOR_WIDTH
 from onevla.sim.nav.instructions import piece_name
 from onevla.sim.nav.scene import COLLISION_GROUP
 from onevla.sim.robots.diffdrive import BASE_BODY
+from onevla.sim.vqa import VQAItem
 
 ANGLE_MARGIN = math.radians(12)  # [rad] from a side boundary, a bearing is not asked about
 AHEAD_RANGE = 4.0  # [m] the farthest hit "what is ahead" reports

@@ -86,9 +86,9 @@ class GenerateConfig:
         for name in ("noise_pos", "noise_rot", "frames_after_done", "vqa_per_frame"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
-        from onevla.sim.bridge.vqa import VQA_TYPES, _nav_types
+        from onevla.sim.vqa import vqa_types
 
-        types = _nav_types() if suite.task_type == C.TASK_NAVI else VQA_TYPES
+        types = vqa_types(suite.task_type)
         if self.vqa_per_frame > len(types):
             raise ConfigError(f"vqa_per_frame must be at most {len(types)} (the question types); got "
                               f"{self.vqa_per_frame}")  # fmt: skip
@@ -135,9 +135,9 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     called at every step, whose action is executed instead of the expert's; `driven` says whether its own
     policy chose it. The frames keep the expert's labels; the episode is kept whatever its outcome, and its
     metrics record the round (`policy`, `beta`) and the share of steps the policy drove (`policy_share`)."""
-    from onevla.sim.bridge.vqa import questions_for_frame
     from onevla.sim.data.writer import encode_episode
     from onevla.sim.registry import make
+    from onevla.sim.vqa import questions_for_frame
 
     suite = get_suite(config.suite)
     key = (env_id, *sorted(config.env_kwargs().items()))

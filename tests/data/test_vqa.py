@@ -11,7 +11,8 @@ from onevla.sim.bridge.expert import BridgeExpert
 from onevla.sim.bridge.language import object_words
 from onevla.sim.bridge.objects import OBJECTS
 from onevla.sim.bridge.tasks import TASKS
-from onevla.sim.bridge.vqa import VQA_TYPES, VQAItem, questions_for_frame
+from onevla.sim.bridge.vqa import BRIDGE_VQA_TYPES
+from onevla.sim.vqa import VQAItem, questions_for_frame
 
 CARROT = TASKS["PutCarrotOnPlate"].env_id("WidowX")
 YES_NO_TYPES = ("holding_source", "source_on_target", "object_present")
@@ -37,7 +38,7 @@ def _place(env, name: str, x: float, y: float, on: str | None = None) -> None:
 
 def _items_of(env, type_name: str, n_rngs: int = 20) -> list[VQAItem]:
     """The items one type gives for this frame over several rng draws (its subjects vary with the rng)."""
-    items = [VQA_TYPES[type_name](env, np.random.default_rng(k)) for k in range(n_rngs)]
+    items = [BRIDGE_VQA_TYPES[type_name](env, np.random.default_rng(k)) for k in range(n_rngs)]
     return [i for i in items if i is not None]
 
 
@@ -51,17 +52,17 @@ def _step(env, n: int, gripper: float = C.GRIPPER_OPEN, **deltas: float) -> None
 
 
 def test_at_least_ten_question_types_exist():
-    assert len(VQA_TYPES) >= 10
+    assert len(BRIDGE_VQA_TYPES) >= 10
 
 
 @pytest.mark.parametrize("task_name", tuple(TASKS))
 def test_every_type_gives_a_well_formed_item_on_a_fresh_reset_for_some_seed(shared_env, task_name):
     env = _env(shared_env, TASKS[task_name].env_id("WidowX"), level="full")
-    missing = set(VQA_TYPES)
+    missing = set(BRIDGE_VQA_TYPES)
     for seed in range(60):
         env.reset(seed=seed)
         for name in sorted(missing):
-            item = VQA_TYPES[name](env, np.random.default_rng(seed))
+            item = BRIDGE_VQA_TYPES[name](env, np.random.default_rng(seed))
             if item is None:
                 continue
             assert item.question_type == name
@@ -113,18 +114,18 @@ def test_carrot_resting_on_plate_is_on_target_at_zero_distance(shared_env):
     _place(env, "carrot", 0.30, -0.05, on="plate")
     assert env.evaluate()["src_on_target"]
     rng = np.random.default_rng(0)
-    on_target = VQA_TYPES["source_on_target"](env, rng)
+    on_target = BRIDGE_VQA_TYPES["source_on_target"](env, rng)
     assert (on_target.question, on_target.answer) == ("Is the carrot on the plate?", "yes")
-    assert VQA_TYPES["source_target_distance"](env, rng).answer == "about 0 cm"
+    assert BRIDGE_VQA_TYPES["source_target_distance"](env, rng).answer == "about 0 cm"
     _place(env, "carrot", 0.30, 0.11)  # 16 cm away, beside the plate
-    assert VQA_TYPES["source_on_target"](env, rng).answer == "no"
-    assert VQA_TYPES["source_target_distance"](env, rng).answer == "about 16 cm"
+    assert BRIDGE_VQA_TYPES["source_on_target"](env, rng).answer == "no"
+    assert BRIDGE_VQA_TYPES["source_target_distance"](env, rng).answer == "about 16 cm"
 
 
 def test_eggplant_question_says_in_the_basket(shared_env):
     env = _env(shared_env, TASKS["PutEggplantInBasket"].env_id("WidowX"))
     env.reset(seed=0)
-    item = VQA_TYPES["source_on_target"](env, np.random.default_rng(0))
+    item = BRIDGE_VQA_TYPES["source_on_target"](env, np.random.default_rng(0))
     assert item.question == "Is the eggplant in the basket?"
 
 
@@ -137,7 +138,7 @@ def test_gripper_height_after_moving_down_matches_the_measured_tool_centre(share
     for _ in range(5):  # 12.5 cm down to about 6 cm
         _step(env, 1, dz=-0.013)
         z_cm = env.tcp_pos()[2] * 100
-        item = VQA_TYPES["gripper_height"](env, np.random.default_rng(0))
+        item = BRIDGE_VQA_TYPES["gripper_height"](env, np.random.default_rng(0))
         if item is None:
             assert abs(z_cm - np.floor(z_cm) - 0.5) < 0.1  # skipped only next to a rounding edge
         else:
@@ -149,9 +150,9 @@ def test_gripper_height_after_moving_down_matches_the_measured_tool_centre(share
 def test_gripper_is_open_at_reset_and_closed_after_closing_in_the_air(shared_env):
     env = _env(shared_env)
     env.reset(seed=0)
-    assert VQA_TYPES["gripper_open"](env, np.random.default_rng(0)).answer == "open"
+    assert BRIDGE_VQA_TYPES["gripper_open"](env, np.random.default_rng(0)).answer == "open"
     _step(env, 3, gripper=C.GRIPPER_CLOSED)
-    assert VQA_TYPES["gripper_open"](env, np.random.default_rng(0)).answer == "closed"
+    assert BRIDGE_VQA_TYPES["gripper_open"](env, np.random.default_rng(0)).answer == "closed"
 
 
 def test_counting_sees_placed_distractors_and_not_parked_ones(shared_env):
@@ -161,11 +162,11 @@ def test_counting_sees_placed_distractors_and_not_parked_ones(shared_env):
     while len(env.layout.distractors) < 2:  # a seed with two or more distractors placed
         seed += 1
         env.reset(seed=seed)
-    count = VQA_TYPES["object_count"](env, np.random.default_rng(0))
+    count = BRIDGE_VQA_TYPES["object_count"](env, np.random.default_rng(0))
     assert count.answer == str(2 + len(env.layout.distractors))
     env = _env(shared_env, level="none")
     env.reset(seed=seed)
-    assert VQA_TYPES["object_count"](env, np.random.default_rng(0)).answer == "2"
+    assert BRIDGE_VQA_TYPES["object_count"](env, np.random.default_rng(0)).answer == "2"
     present = {i.question: i.answer for i in _items_of(env, "object_present", 40)}
     assert present["Is there a carrot on the table?"] == "yes"
     assert present["Is there a red can on the table?"] == "no"  # parked under the table
@@ -176,14 +177,14 @@ def test_holding_is_no_at_start_and_yes_while_the_expert_carries_the_source(shar
     obs, _ = env.reset(seed=0)
     expert = BridgeExpert(env)
     expert.reset(0)
-    assert VQA_TYPES["holding_source"](env, np.random.default_rng(0)).answer == "no"
+    assert BRIDGE_VQA_TYPES["holding_source"](env, np.random.default_rng(0)).answer == "no"
     carried = []
     for _ in range(80):
         step = expert.act(obs)
         obs, *_ = env.step(step.action)
         if expert.phase in ("lift", "carry") and env.evaluate()["is_src_obj_grasped"]:
-            carried.append(VQA_TYPES["holding_source"](env, np.random.default_rng(0)).answer)
-            assert VQA_TYPES["gripper_open"](env, np.random.default_rng(0)).answer == "closed"
+            carried.append(BRIDGE_VQA_TYPES["holding_source"](env, np.random.default_rng(0)).answer)
+            assert BRIDGE_VQA_TYPES["gripper_open"](env, np.random.default_rng(0)).answer == "closed"
         if expert.phase == "place":
             break
     assert len(carried) >= 3 and set(carried) == {"yes"}

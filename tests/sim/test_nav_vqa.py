@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from onevla.sim.bridge.vqa import VQAItem, questions_for_frame
 from onevla.sim.nav import vqa as V
 from onevla.sim.nav.env import NavEnv
 from onevla.sim.nav.episodes import NavEpisode
 from onevla.sim.nav.house import Door, House, Piece, Room
 from onevla.sim.nav.world import build_world
+from onevla.sim.vqa import VQAItem, questions_for_frame
 
 
 @pytest.fixture(scope="module")
