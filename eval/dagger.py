@@ -40,8 +40,8 @@ class _Driver:
 
 def record_dagger_episode(config: GenerateConfig, spec, env_id: str, seed: int) -> dict:
     """`record_episode` with the checkpoint of `config.policy` driving (loaded once per worker process)."""
-    from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.policies import make_policy
+    from onevla.eval.policy_config import PolicyConfig
 
     if config.policy not in _POLICIES:
         _POLICIES[config.policy] = make_policy(config.policy, PolicyConfig(threads=1))

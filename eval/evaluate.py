@@ -10,11 +10,11 @@ from pathlib import Path
 
 from onevla import outdir
 from onevla.errors import ConfigError, EvalError
-from onevla.eval.checkpoint_policy import PolicyConfig
 from onevla.eval.curve import expand_checkpoints, write_curve
 from onevla.eval.gate import gate, parse_requirements
 from onevla.eval.parallel import Item, Setup, run_items
 from onevla.eval.policies import POLICY_FORMS, is_valid_policy, load_policies, policy_identity
+from onevla.eval.policy_config import PolicyConfig
 from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.processes import stop_on_sigterm
 from onevla.sim import contracts as C

@@ -37,7 +37,7 @@ class Setup:
 
     suite: str  # its Suite names the result keys of an episode
     env_kwargs: dict
-    policy_config: object  # onevla.eval.checkpoint_policy.PolicyConfig (picklable)
+    policy_config: object  # onevla.eval.policy_config.PolicyConfig (picklable)
     out: str  # eval directory (media pages go to out/media/)
 
 

@@ -99,7 +99,7 @@ def is_valid_policy(name: str) -> bool:
 def make_policy(name: str, policy_config=None) -> Policy:
     """The policy called `name`; an unknown name is a clear error listing the valid ones.
 
-    `policy_config` (an `eval.checkpoint_policy.PolicyConfig`, default one when None) configures a checkpoint
+    `policy_config` (an `eval.policy_config.PolicyConfig`, default one when None) configures a checkpoint
     policy; its `blind` field is set by the name's prefix. Built-ins take no config."""
     url = remote_url(name)
     if url is not None:
@@ -108,7 +108,8 @@ def make_policy(name: str, policy_config=None) -> Policy:
         return RemotePolicy(url)
     checkpoint = _checkpoint_name(name)
     if checkpoint is not None:
-        from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig  # torch: only when asked
+        from onevla.eval.checkpoint_policy import CheckpointPolicy  # torch: only when asked
+        from onevla.eval.policy_config import PolicyConfig
 
         kind, spec = checkpoint
         config = dataclasses.replace(policy_config or PolicyConfig(), blind=kind == "blind")

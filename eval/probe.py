@@ -53,7 +53,8 @@ def fit_first_action(actions: np.ndarray, to_source: np.ndarray, to_target: np.n
 
 def probe(config: ProbeConfig) -> dict:
     """{env_id: {"a_mm", "b_mm", "c_mm", "episodes", and with a keypoint head "keypoint_rms_px"}}."""
-    from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig
+    from onevla.eval.checkpoint_policy import CheckpointPolicy
+    from onevla.eval.policy_config import PolicyConfig
     from onevla.sim import contracts as C
     from onevla.sim.registry import get_suite, make
 

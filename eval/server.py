@@ -29,7 +29,6 @@ import numpy as np
 from onevla import __version__
 from onevla.errors import ConfigError, OneVLAError, ProtocolError
 from onevla.eval import wire
-from onevla.eval.checkpoint_policy import PolicyConfig
 from onevla.eval.policies import (
     CHECKPOINT_FORMS,
     CHECKPOINT_KINDS,
@@ -37,6 +36,7 @@ from onevla.eval.policies import (
     make_policy,
     policy_identity,
 )
+from onevla.eval.policy_config import PolicyConfig
 from onevla.sim import contracts as C
 
 HEALTH_PATH = "/healthz"

@@ -91,8 +91,8 @@ def arm_suites(arm: str, suites: dict[str, list[str]]) -> list[str]:
 
 def ablate(config: AblateConfig) -> dict:
     """Train and evaluate every arm not yet done; write and return the table's numbers."""
-    from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.evaluate import EvalConfig, evaluate
+    from onevla.eval.policy_config import PolicyConfig
     from onevla.train.config import TrainConfig
     from onevla.train.trainer import train_to_end
 

@@ -51,7 +51,8 @@ class _Timed:
 def _step_overhead(model_dir: Path, episodes: int) -> dict:
     import torch
 
-    from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig
+    from onevla.eval.checkpoint_policy import CheckpointPolicy
+    from onevla.eval.policy_config import PolicyConfig
     from onevla.eval.rollout import run_episode
     from onevla.sim.registry import make
 
@@ -76,8 +77,8 @@ def _step_overhead(model_dir: Path, episodes: int) -> dict:
 
 
 def _rate(model_dir: Path, workers: int, episodes: int) -> float:
-    from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.parallel import Item, Setup, run_items
+    from onevla.eval.policy_config import PolicyConfig
 
     items = [Item(f"checkpoint:{model_dir}", TASK, seed, False) for seed in range(episodes)]
     setup = Setup("bridge", {"max_steps": MAX_STEPS}, PolicyConfig(weights="raw"), str(model_dir))
@@ -109,7 +110,8 @@ def _serve_overhead(model_dir: Path, blocks: int) -> dict:
     import torch
 
     from onevla.eval import wire
-    from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig
+    from onevla.eval.checkpoint_policy import CheckpointPolicy
+    from onevla.eval.policy_config import PolicyConfig
     from onevla.eval.remote import RemotePolicy
     from onevla.eval.server import PolicyServer, ServerThread
 

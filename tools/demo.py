@@ -79,8 +79,8 @@ def eval_dir(out: Path, suite: str, protocol: str) -> Path:
 
 def demo(config: DemoConfig) -> dict[str, dict]:
     """Record, train and evaluate; the evaluation summary of each suite, by suite name."""
-    from onevla.eval.checkpoint_policy import PolicyConfig
     from onevla.eval.evaluate import EvalConfig, evaluate
+    from onevla.eval.policy_config import PolicyConfig
     from onevla.sim.recording.generate import GenerateConfig, generate
     from onevla.train.config import TrainConfig
     from onevla.train.trainer import train_to_end

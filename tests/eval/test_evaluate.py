@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from onevla.errors import ConfigError, EvalError, OneVLAError
-from onevla.eval.checkpoint_policy import PolicyConfig
 from onevla.eval.evaluate import EvalConfig, evaluate
 from onevla.eval.policies import make_policy
+from onevla.eval.policy_config import PolicyConfig
 from onevla.eval.report import EpisodeLog, wilson_interval
 from onevla.eval.rollout import run_episode
 from onevla.sim import contracts as C

@@ -21,9 +21,10 @@ from websockets.sync.client import connect
 
 from onevla.errors import ConfigError, RemoteError
 from onevla.eval import wire
-from onevla.eval.checkpoint_policy import CheckpointPolicy, PolicyConfig
+from onevla.eval.checkpoint_policy import CheckpointPolicy
 from onevla.eval.evaluate import EvalConfig, evaluate
 from onevla.eval.policies import make_policy
+from onevla.eval.policy_config import PolicyConfig
 from onevla.eval.remote import RemotePolicy
 from onevla.eval.server import PolicyServer, ServeConfig, ServerThread
 from onevla.model.config import make_config

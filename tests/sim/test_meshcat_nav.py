@@ -72,9 +72,7 @@ def test_navigation_export_reads_the_env_without_changing_it(nav_episode, tmp_pa
     stats = mn.export_episode(env, states, tmp_path / "nav.html", ego_size=28)
     assert stats.frames == len(states) == len(mn.decode_ego_frames(stats.path.read_text()))
     np.testing.assert_array_equal(base.physics_state(), before)  # the env's data is where it was
-    np.testing.assert_array_equal(
-        base.render_camera(C.CAM_EGO), image_before
-    )  # renderer as before
+    np.testing.assert_array_equal(base.render_camera(C.CAM_EGO), image_before)  # renderer as before
 
 
 def test_navigation_export_rejects_a_non_finite_state_before_writing(nav_episode, tmp_path):
