@@ -12,3 +12,18 @@ def test_a_project_error_inside_a_verb_is_one_line_with_exit_status_2(tmp_path, 
     err = capsys.readouterr().err
     assert err.startswith("onevla eval: error: no checkpoint at") and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("how", ["flag", "variable"])
+def test_debug_shows_the_traceback_and_keeps_the_line_and_exit_status(tmp_path, capsys, monkeypatch, how):
+    argv = ["eval", "--policy", f"checkpoint:{tmp_path / 'nope'}", "--out", str(tmp_path / "ev")]
+    if how == "flag":
+        argv.append("--debug")
+    else:
+        monkeypatch.setenv("ONEVLA_DEBUG", "1")
+    with pytest.raises(SystemExit) as caught:
+        main(argv)
+    assert caught.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback") and "resolve_checkpoint" in err
+    assert err.strip().splitlines()[-1].startswith("onevla eval: error: no checkpoint at")
