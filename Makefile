@@ -9,7 +9,7 @@ export MUJOCO_GL ?= egl
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[model,dev]'  # everything: the simulator, the model, the tests
 	# The tests drive `onevla serve` with openpi's own client. openpi-client 0.1.2 declares numpy<2 but runs on
 	# numpy 2 (its client needs only msgpack and websockets, which are ours too): installed without its deps.
 	$(PY) -m pip install --quiet --no-deps 'openpi-client==0.1.2'

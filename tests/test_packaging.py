@@ -1,5 +1,6 @@
 """Every package folder is installed under `onevla` (a regular, non-editable install too)."""
 
+import re
 import tomllib
 from pathlib import Path
 
@@ -53,3 +54,20 @@ def test_sim_never_imports_torch():
     statement = "import onevla.sim.recording.generate, onevla.sim.viewer.nav, onevla.sim.dm_adapter"
     modules = _imported_after(statement)
     assert "torch" not in modules and "transformers" not in modules
+
+
+def test_the_command_line_is_built_without_torch():
+    """`onevla --help` (and every verb's --help) parses the config classes only: they import no torch."""
+    from onevla.tools.cli import VERBS
+
+    modules = _imported_after("import " + ", ".join(sorted({module for module, _, _ in VERBS.values()})))
+    assert "torch" not in modules and "transformers" not in modules
+
+
+def test_the_model_stack_is_an_extra():
+    """`pip install onevla-sim` gives the envs, datasets and viewer; torch comes with `.[model]`."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    heavy = ("torch", "torchvision", "transformers")
+    base = {re.split(r"[<>=\[ ]", dep)[0] for dep in project["dependencies"]}
+    extra = {re.split(r"[<>=\[ ]", dep)[0] for dep in project["optional-dependencies"]["model"]}
+    assert not base & set(heavy) and set(heavy) <= extra

@@ -3,7 +3,7 @@
 The corpus is every text a dataset holds: instructions, chain-of-thought strings and VQA questions and
 answers. Without `--data`, the command first records a small corpus dataset of every suite into a
 temporary directory (fixed seeds, so the corpus and hence the tokenizer are the same on every machine).
-The result replaces `onevla/assets/tokenizer/tokenizer.json` (or `--out`); models trained with the old one
+The result replaces `assets/tokenizer/tokenizer.json` (or `--out`); models trained with the old one
 keep theirs, since a checkpoint carries its tokenizer files.
 """
 
