@@ -27,13 +27,13 @@ value (None: no episode measured it) fails with that reason.
 import json
 import math
 import operator
-import os
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from onevla import outdir
 from onevla.errors import ConfigError, RequirementError
 from onevla.eval.report import pooled_rate, summarize
 from onevla.sim.registry import Suite, task_name
@@ -256,11 +256,8 @@ def junit_tree(summary: dict, outcomes: list[Outcome]) -> ET.ElementTree:
 
 def write_junit(path: Path, summary: dict, outcomes: list[Outcome]) -> None:
     """Write the JUnit report atomically (a temporary file beside it, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    junit_tree(summary, outcomes).write(tmp, encoding="utf-8", xml_declaration=True)
-    os.replace(tmp, path)
+    tree = junit_tree(summary, outcomes)
+    outdir.write_atomic(path, lambda tmp: tree.write(tmp, encoding="utf-8", xml_declaration=True))
 
 
 def gate(summary: dict, requirements: tuple[Requirement, ...], junit: str | None, out: Path) -> list[Outcome]:

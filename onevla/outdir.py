@@ -1,4 +1,4 @@
-"""Output directories of the verbs: what kind each is, and one writer at a time.
+"""Output directories of the verbs: what kind each is, one writer at a time, and atomic writes.
 
 `onevla generate` writes a dataset, `onevla eval` an eval directory, `onevla train` a run. Each refuses an
 `--out` that is a file or a directory of another kind (a dataset recorded into an eval directory would mix
@@ -11,7 +11,7 @@ import fcntl
 import os
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from onevla.errors import ConfigError
@@ -24,6 +24,7 @@ MARKERS = {
     "ablation directory": "ablation.json",
 }
 LOCK_FILE = ".lock"
+TMP_SUFFIX = ".tmp"  # a file being written; one left behind is an interrupted write (`onevla data check`)
 
 
 def check_kind(path: str | Path, kind: str, field: str = "--out") -> None:
@@ -60,3 +61,23 @@ def lock(path: str | Path) -> Iterator[None]:
         yield
     finally:
         os.close(fd)  # closing the descriptor releases the lock
+
+
+def write_atomic(path: str | Path, content: str | Callable[[Path], None]) -> Path:
+    """Write `path` so that a reader finds the old file or the new one, never part of one (a kill mid-write
+    leaves the old): under a hidden temporary name beside it (`.NAME.tmp`), then `os.replace`. `content` is
+    the text, or a function that writes the file at the path it is given (a parquet table, a figure: give
+    such writers the format, the temporary name has no telling extension)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}{TMP_SUFFIX}")
+    try:
+        if callable(content):
+            content(tmp)
+        else:
+            tmp.write_text(content)
+    except BaseException:  # the old file stays as it was; an exception leaves no temporary file either
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, path)
+    return path

@@ -65,3 +65,18 @@ def test_train_out_onto_a_dataset_is_refused(tmp_path):
     (tmp_path / "d" / "meta" / "info.json").write_text("{}")
     with pytest.raises(ConfigError, match="is a dataset"):
         TrainConfig(preset="tiny", out=str(tmp_path / "d"))
+
+
+def test_write_atomic_replaces_the_file_whole_and_a_failed_write_keeps_the_old_one(tmp_path):
+    path = outdir.write_atomic(tmp_path / "sub" / "summary.json", "old\n")
+    assert path.read_text() == "old\n"
+
+    def half_written(tmp):
+        tmp.write_text("ne")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        outdir.write_atomic(path, half_written)
+    assert path.read_text() == "old\n" and sorted(p.name for p in path.parent.iterdir()) == ["summary.json"]
+    outdir.write_atomic(path, lambda tmp: tmp.write_bytes(b"new\n"))
+    assert path.read_text() == "new\n"

@@ -6,7 +6,6 @@ for `check`, whose job is to list them: it prints each and exits with status 1.
 """
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -94,8 +93,5 @@ def data_stats(config: StatsConfig) -> None:
     episodes_stats(root)  # a DataError for what is not a sound dataset, before the lock makes a file there
     with outdir.lock(root):
         stats = episodes_stats(root)  # again, under the lock: the episodes committed by now
-        path = root / S.STATS_PATH
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(stats_lib.to_json(stats), indent=4) + "\n")
-        os.replace(tmp, path)
+        path = outdir.write_atomic(root / S.STATS_PATH, json.dumps(stats_lib.to_json(stats), indent=4) + "\n")
     print(f"{path}: rewritten from the per-episode stats of meta/episodes ({len(stats)} features)")

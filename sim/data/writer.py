@@ -25,7 +25,6 @@ the reader catches corrupted pages.
 
 import io
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +34,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from PIL import Image
 
+from onevla import outdir
 from onevla.errors import DataError
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
@@ -562,19 +562,9 @@ def _json_default(value):
     raise DataError(f"episode meta value {value!r} of type {type(value).__name__} is not JSON-serialisable")
 
 
-def _tmp(path: Path) -> Path:
-    return path.with_name(path.name + ".tmp")
-
-
 def _write_parquet(table: pa.Table, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp(path)
-    pq.write_table(table, tmp, write_page_checksum=True)
-    os.replace(tmp, path)
+    outdir.write_atomic(path, lambda tmp: pq.write_table(table, tmp, write_page_checksum=True))
 
 
 def _write_text(text: str, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp(path)
-    tmp.write_text(text + "\n")
-    os.replace(tmp, path)
+    outdir.write_atomic(path, text + "\n")

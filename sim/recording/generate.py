@@ -17,7 +17,6 @@ kept if the env judges it a success at that last frame.
 
 import dataclasses
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -230,9 +229,9 @@ def _generate(config: GenerateConfig, record) -> dict:
     todo = [it for it in config.items() if it not in committed and f"{it[0]}|{it[1]}" not in failed]
 
     def save_sidecar() -> None:
-        tmp = sidecar.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps({"config": dataclasses.asdict(config), "failed": failed}, indent=2) + "\n")
-        os.replace(tmp, sidecar)
+        outdir.write_atomic(
+            sidecar, json.dumps({"config": dataclasses.asdict(config), "failed": failed}, indent=2) + "\n"
+        )
 
     save_sidecar()
     bar = _progress(len(todo), config.progress)
