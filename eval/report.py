@@ -20,16 +20,9 @@ import math
 import os
 from pathlib import Path
 
+from onevla import outdir
 from onevla.sim import contracts as C
-from onevla.sim.registry import task_name
-
-RATE_KEYS = {  # result key -> summary key
-    C.INFO_SUCCESS: "success_rate",
-    C.INFO_RELEASED_SUCCESS: "released_success_rate",
-    C.INFO_GRASPED_EVER: "grasp_rate",
-    C.INFO_MOVED_CORRECT: "moved_correct_obj_rate",
-}
-MEAN_KEYS = {C.INFO_CLOSEST_APPROACH: "closest_approach"}  # result key -> summary key: [m] means
+from onevla.sim.registry import SUITES, task_name
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -82,17 +75,9 @@ class EpisodeLog:
             os.fsync(f.fileno())
 
     def _rewrite(self) -> None:
-        tmp = self.path.with_suffix(".jsonl.tmp")
-        tmp.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in self.results))
-        os.replace(tmp, self.path)
+        outdir.write_atomic(self.path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in self.results))
 
 
-# Navigation (VLN-CE): rates of the boolean results and means of the numeric ones, in the table's order.
-NAV_RATE_KEYS = {C.INFO_SUCCESS: "success_rate", C.INFO_ORACLE_SUCCESS: "oracle_success_rate"}
-NAV_MEAN_KEYS = {  # result key -> summary key
-    C.INFO_PATH_LENGTH: "tl", C.INFO_DISTANCE_TO_GOAL: "ne", C.INFO_SPL: "spl", C.INFO_NDTW: "ndtw",
-    C.INFO_SDTW: "sdtw", C.INFO_REFERENCE_LENGTH: "reference_length", C.INFO_COLLISIONS: "collisions",
-}  # fmt: skip
 NAV_COLUMNS = (  # (column, summary key, unit)
     ("TL", "tl", "m"),
     ("NE", "ne", "m"),
@@ -138,15 +123,15 @@ def _is_nav(suite) -> bool:
 
 
 def summarize_task(results: list[dict], suite=None) -> dict:
-    """Metrics of one policy on one task from its episode results (`suite`: a sim.suites.Suite; None is
-    Bridge's keys)."""
+    """Metrics of one policy on one task from its episode results: the rates and means its suite's table
+    names (`suite`: a `registry.Suite`; None is Bridge's)."""
     n = len(results)
     out: dict = {"episodes": n}
-    rate_keys, mean_keys = (NAV_RATE_KEYS, NAV_MEAN_KEYS) if _is_nav(suite) else (RATE_KEYS, MEAN_KEYS)
-    for key, name in rate_keys.items():
+    suite = suite or SUITES["bridge"]
+    for key, name in suite.rates:
         k = sum(bool(r[key]) for r in results)
         out[name] = k / n if n else 0.0
-    for key, name in mean_keys.items():
+    for key, name in suite.means:
         # A crashed episode has no value (None); a log written before a metric existed lacks the key.
         out[name] = _mean([float(r[key]) for r in results if r.get(key) is not None])
     out["success_ci95"] = list(wilson_interval(sum(bool(r[C.INFO_SUCCESS]) for r in results), n))
@@ -167,14 +152,15 @@ def summarize_task(results: list[dict], suite=None) -> dict:
 def summarize(results: list[dict], policies: list[str], env_ids: list[str], meta: dict, suite=None) -> dict:
     """The summary JSON: per policy, per task, and the average over tasks."""
     by_policy = {}
-    rates, means = (NAV_RATE_KEYS, NAV_MEAN_KEYS) if _is_nav(suite) else (RATE_KEYS, MEAN_KEYS)
-    means = [*means.values(), *(("stopped_early_rate", "never_stopped_rate") if _is_nav(suite) else ())]
+    rates = [name for _, name in (suite or SUITES["bridge"]).rates]
+    means = [name for _, name in (suite or SUITES["bridge"]).means]
+    means += ["stopped_early_rate", "never_stopped_rate"] if _is_nav(suite) else []
     for policy in policies:
         tasks = {}
         for env_id in env_ids:
             rs = [r for r in results if r["policy"] == policy and r["env_id"] == env_id]
             tasks[env_id] = summarize_task(sorted(rs, key=lambda r: r["seed"]), suite)
-        average = {name: _mean([t[name] for t in tasks.values()]) for name in rates.values()}
+        average = {name: _mean([t[name] for t in tasks.values()]) for name in rates}
         average.update({name: _mean([t[name] for t in tasks.values() if t[name] is not None])
                         for name in means})  # fmt: skip
         by_policy[policy] = {"tasks": tasks, "average": average}
@@ -309,7 +295,5 @@ def write_summary(out_dir: Path, summary: dict) -> str:
         ("summary.json", json.dumps(summary, indent=2, sort_keys=True) + "\n"),
         ("table.md", table),
     ):
-        tmp = out_dir / f".{name}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, out_dir / name)
+        outdir.write_atomic(out_dir / name, text)
     return table

@@ -13,7 +13,7 @@ def run_episode(env, policy, seed: int, options: dict | None = None, states: lis
     Success is judged at the last step (SimplerEnv's protocol). A policy action with NaN or Inf ends the
     episode as failed with reason "nan_action" without stepping the simulator. When `states` is a list, the
     full physics state (`mj_getState`) of every frame, the first included, is appended to it (for media).
-    `suite` (a sim.suites.Suite, default Bridge) names the final-step info keys copied into the result: its
+    `suite` (a registry.Suite, default Bridge) names the final-step info keys copied into the result: its
     flags as booleans, its values (navigation metrics, the closest approach) as numbers.
     """
     suite = suite if suite is not None else get_suite("bridge")

@@ -139,7 +139,8 @@ PROTOCOL_RULES = {  # protocol -> its grasp test and reference point in words (t
 # Every episode's scene description (the env's `layout_dict()`, a dataset's onevla/scene) records the version
 # of the geometry it was built with under SCENE_GEOMETRY_VERSION; a description without it is version 1.
 # A dataset of another version than the code's is refused by training and replay and flagged by `onevla
-# data check` (sim/suites.geometry_mismatch): its images and states show other objects than evaluation does.
+# data check` (`geometry_mismatch` in sim/data/reader.py): its images and states show other objects than
+# evaluation does.
 # Bump a version with any change of the objects' sizes or shapes (sim/bridge/objects.py) or of the houses.
 SCENE_GEOMETRY_VERSION = "geometry_version"
 # 1: this project's first objects (towel 14 cm, plate 16 cm, basket plane 14 x 12 cm, a flat spoon, ...);

@@ -78,6 +78,13 @@ class Suite:
     result_flags: tuple[str, ...] = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER,
                                      C.INFO_MOVED_CORRECT, C.INFO_MOVED_WRONG)  # fmt: skip
     result_values: tuple[str, ...] = (C.INFO_CLOSEST_APPROACH,)
+    # What the report summarises of them, as (result key, summary key) pairs in the table's order: the rate of
+    # each flag in `rates`, the mean of each value in `means` (eval/report.py).
+    rates: tuple[tuple[str, str], ...] = ((C.INFO_SUCCESS, "success_rate"),
+                                          (C.INFO_RELEASED_SUCCESS, "released_success_rate"),
+                                          (C.INFO_GRASPED_EVER, "grasp_rate"),
+                                          (C.INFO_MOVED_CORRECT, "moved_correct_obj_rate"))  # fmt: skip
+    means: tuple[tuple[str, str], ...] = ((C.INFO_CLOSEST_APPROACH, "closest_approach"),)  # [m]
     geometry_version: int = C.BRIDGE_GEOMETRY_VERSION  # its envs record it (contracts.SCENE_GEOMETRY_VERSION)
 
     def env_kwargs(self, config) -> dict:
@@ -169,6 +176,17 @@ def _nav_suite(name: str) -> Suite:
             C.INFO_SDTW,
             C.INFO_REFERENCE_LENGTH,
             C.INFO_COLLISIONS,
+        ),
+        # VLN-CE's metrics (docs/navigation.md)
+        rates=((C.INFO_SUCCESS, "success_rate"), (C.INFO_ORACLE_SUCCESS, "oracle_success_rate")),
+        means=(
+            (C.INFO_PATH_LENGTH, "tl"),
+            (C.INFO_DISTANCE_TO_GOAL, "ne"),
+            (C.INFO_SPL, "spl"),
+            (C.INFO_NDTW, "ndtw"),
+            (C.INFO_SDTW, "sdtw"),
+            (C.INFO_REFERENCE_LENGTH, "reference_length"),
+            (C.INFO_COLLISIONS, "collisions"),
         ),
     )
 
