@@ -28,9 +28,9 @@ import torch
 from onevla.errors import ConfigError
 from onevla.eval.policy_config import PolicyConfig
 from onevla.model.modeling import CONFIG_FILE, WEIGHTS_FILE, OneVLA
-from onevla.model.processor import Sample, history_indices
+from onevla.model.processor import Sample, history_indices, observation_sample
 from onevla.sim import contracts as C
-from onevla.train.checkpoint import (
+from onevla.train.checkpoint_layout import (
     CHECKPOINTS,
     EMA_FILE,
     TRAIN_STATE,
@@ -237,19 +237,12 @@ class CheckpointPolicy:
                 f"the observation lacks camera(s) {missing}; the checkpoint uses {list(cameras)}: make the "
                 f"env with cameras={tuple(cameras)}"
             )
-        images = {c: np.asarray(obs[C.OBS_IMAGES][c]) for c in cameras}
-        history: list[np.ndarray] = []
         self.history_steps = []
         if obs[C.OBS_TASK] == C.TASK_NAVI:
             self.history_steps = history_indices(self._step, self.model.config.max_history_frames)
-            history = [self._frames[i] for i in self.history_steps]
-        sample = Sample(
-            images=images,
-            instruction=str(obs[C.OBS_INSTRUCTION]),
-            state=np.asarray(obs[C.OBS_STATE], np.float32),
-            task=obs[C.OBS_TASK],
-            history=history,
-        )
+        sample = observation_sample(self.model.config, obs[C.OBS_TASK], obs[C.OBS_IMAGES],
+                                    obs[C.OBS_INSTRUCTION], obs[C.OBS_STATE], self._step,
+                                    frame_at=self._frames.__getitem__)  # fmt: skip
         return sample.blanked() if self.config.blind else sample
 
     def mismatch_warnings(self, task_type: str, env_config) -> list[str]:

@@ -11,10 +11,11 @@ train_state.json), against its training minutes.
 import json
 from pathlib import Path
 
+from onevla import outdir
 from onevla.errors import ConfigError
 from onevla.eval.report import pooled_rate
 from onevla.sim import contracts as C
-from onevla.train.checkpoint import CHECKPOINTS, STEP_DIR, TRAIN_SECONDS, TRAIN_STATE
+from onevla.train.checkpoint_layout import CHECKPOINTS, STEP_DIR, TRAIN_SECONDS, TRAIN_STATE
 
 CURVE_FILE = "curve.png"
 STEP_GLOB = "step-*"  # checkpoint:RUN/step-*: every saved checkpoint of RUN
@@ -98,9 +99,6 @@ def write_curve(summary: dict, out_dir: Path) -> Path | None:
         f"{summary.get('suite', '')} {split}: closed-loop success of the saved checkpoints (95 % CI)"
     )
     fig.tight_layout()
-    path = out_dir / CURVE_FILE
-    tmp = out_dir / f".{CURVE_FILE}.tmp.png"
-    fig.savefig(tmp, dpi=110)
+    path = outdir.write_atomic(out_dir / CURVE_FILE, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
-    tmp.replace(path)
     return path

@@ -44,66 +44,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from onevla.errors import ConfigError
+from onevla.model.config import ActionHeadConfig
 
-MAX_HORIZON = 16  # chunks of horizon 1-16
 NOISE_S = 0.999  # GR00T N1's noise_s: t = (NOISE_S - s) / NOISE_S, s ~ Beta
 _MIN_BETA_SAMPLE = 1e-6  # keeps t = (NOISE_S - s) / NOISE_S strictly below 1 in float32
 _MIN_WEIGHT_SUM = 1e-8  # denominator floor of the weighted MSE: all-zero weights give a loss of 0, not NaN
-
-
-def _require(ok: bool, field: str, value: object, valid: str) -> None:
-    if not ok:
-        raise ConfigError(f"ActionHeadConfig.{field} = {value!r} is invalid; it must be {valid}")
-
-
-@dataclass(frozen=True)
-class ActionHeadConfig:
-    """Shape of the unified action head. The defaults give 7.25M parameters with cond_dim 256 (2.5M of them in
-    the AdaLN-zero modulation), about 3.3 ms per velocity call at B = 1 on one CPU thread."""
-
-    action_dim: int = 11  # A, the unified action
-    horizon: int = 5  # T, chunk length, 1..16
-    state_dim: int = 14  # S, length of the proprioceptive state vector fed to the state token
-    hidden_size: int = 256  # H, DiT width; even (sinusoidal codes) and a multiple of num_heads
-    num_layers: int = 4  # number of DiT blocks
-    num_heads: int = 4  # attention heads; hidden_size % num_heads == 0
-    mlp_ratio: float = 4.0  # width of the blocks' MLPs as a multiple of hidden_size
-    # False: every block is self-attn + cross-attn + MLP. True (GR00T N1): even blocks cross-attn + MLP, odd
-    # blocks self-attn + MLP.
-    interleave_self_attention: bool = False
-    use_state_token: bool = True  # prepend one token encoding the state (B, S) to the action tokens
-    num_inference_steps: int = 10  # N, Euler steps from t = 0 (noise) to 1 at sampling, >= 1
-    beta_alpha: float = 1.5  # training flow time t = (0.999 - Beta(beta_alpha, beta_beta)) / 0.999
-    beta_beta: float = 1.0  # second Beta parameter, > 0
-    timestep_scale: float = 1000.0  # t in [0, 1] is scaled by this before its sinusoidal code (GR00T: 1000)
-
-    def __post_init__(self):
-        _require(self.action_dim >= 1, "action_dim", self.action_dim, ">= 1")
-        _require(1 <= self.horizon <= MAX_HORIZON, "horizon", self.horizon, f"in 1..{MAX_HORIZON}")
-        _require(self.state_dim >= 1, "state_dim", self.state_dim, ">= 1")
-        _require(
-            self.hidden_size >= 2 and self.hidden_size % 2 == 0,
-            "hidden_size",
-            self.hidden_size,
-            "even and >= 2",
-        )
-        _require(self.num_layers >= 1, "num_layers", self.num_layers, ">= 1")
-        _require(
-            self.num_heads >= 1 and self.hidden_size % self.num_heads == 0,
-            "num_heads",
-            self.num_heads,
-            f">= 1 and divide hidden_size = {self.hidden_size}",
-        )
-        _require(self.mlp_ratio > 0, "mlp_ratio", self.mlp_ratio, "> 0")
-        _require(self.num_inference_steps >= 1, "num_inference_steps", self.num_inference_steps, ">= 1")
-        _require(self.beta_alpha > 0, "beta_alpha", self.beta_alpha, "> 0")
-        _require(self.beta_beta > 0, "beta_beta", self.beta_beta, "> 0")
-        _require(self.timestep_scale > 0, "timestep_scale", self.timestep_scale, "> 0")
-
-    @property
-    def num_tokens(self) -> int:
-        """Tokens the DiT runs over: the optional state token, then the T action tokens."""
-        return self.horizon + int(self.use_state_token)
 
 
 def sample_flow_time(

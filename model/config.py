@@ -8,11 +8,13 @@ checks them against it.
 Presets (`PRESETS`, `make_config`):
 - `tiny`: random init, about 4M backbone parameters, a forward in about 10 ms on a CPU; tests and the demo.
 - `small`: random init, tens of millions of parameters.
-- `paper`: Qwen2.5-VL-3B-Instruct from a local directory (`--backbone.path`), its pretrained ViT, a DiT-B
+- `paper`: Qwen2.5-VL-3B-Instruct from a local directory (`backbone.path`), its pretrained ViT, a DiT-B
   head, 224 px images.
 The presets trained from scratch use a small CNN vision tower (a ViT trained from random init on a few
 hundred demonstrations did not localise objects); the tower is a field on every preset, so the ViT
-comparison can be rerun with `vision.tower=qwen_vit`.
+comparison can be rerun with `vision.tower=qwen_vit` (its 28 px cells need `vision.history_image_size=56`
+on the scratch presets). `onevla train` sets every field here as a flag (`--model.vision.tower qwen_vit`,
+train/config.py), over the preset's values.
 """
 
 import dataclasses
@@ -23,13 +25,76 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from onevla.errors import CheckpointError, ConfigError
-from onevla.model.action_head import ActionHeadConfig
 from onevla.model.tokenizer import BUILTIN
 
 TOWERS = ("cnn", "qwen_vit")
 CNN_POSITIONS = ("fourier", "none")  # how CNN tokens carry where in the image they are
 SOURCES = ("scratch", "pretrained")
-TASKS = ("navi", "mani")  # the task-type strings of observations (the env's `task` key)
+# The task types of observations (the env's `task` key; onevla.sim.contracts.TASK_NAVI / TASK_MANI, which
+# `model/` does not import: tests/model checks they are equal).
+TASK_NAVI = "navi"
+TASK_MANI = "mani"
+TASKS = (TASK_NAVI, TASK_MANI)
+
+
+# The action head's shape (model/action_head.py builds the head from it; kept here, beside the other configs,
+# so that a config is read and checked without importing torch).
+MAX_HORIZON = 16  # chunks of horizon 1-16
+
+
+def _require(ok: bool, field: str, value: object, valid: str) -> None:
+    if not ok:
+        raise ConfigError(f"ActionHeadConfig.{field} = {value!r} is invalid; it must be {valid}")
+
+
+@dataclass(frozen=True)
+class ActionHeadConfig:
+    """Shape of the unified action head. The defaults give 7.25M parameters with cond_dim 256 (2.5M of them in
+    the AdaLN-zero modulation), about 3.3 ms per velocity call at B = 1 on one CPU thread."""
+
+    action_dim: int = 11  # A, the unified action
+    horizon: int = 5  # T, chunk length, 1..16
+    state_dim: int = 14  # S, length of the proprioceptive state vector fed to the state token
+    hidden_size: int = 256  # H, DiT width; even (sinusoidal codes) and a multiple of num_heads
+    num_layers: int = 4  # number of DiT blocks
+    num_heads: int = 4  # attention heads; hidden_size % num_heads == 0
+    mlp_ratio: float = 4.0  # width of the blocks' MLPs as a multiple of hidden_size
+    # False: every block is self-attn + cross-attn + MLP. True (GR00T N1): even blocks cross-attn + MLP, odd
+    # blocks self-attn + MLP.
+    interleave_self_attention: bool = False
+    use_state_token: bool = True  # prepend one token encoding the state (B, S) to the action tokens
+    num_inference_steps: int = 10  # N, Euler steps from t = 0 (noise) to 1 at sampling, >= 1
+    beta_alpha: float = 1.5  # training flow time t = (0.999 - Beta(beta_alpha, beta_beta)) / 0.999
+    beta_beta: float = 1.0  # second Beta parameter, > 0
+    timestep_scale: float = 1000.0  # t in [0, 1] is scaled by this before its sinusoidal code (GR00T: 1000)
+
+    def __post_init__(self):
+        _require(self.action_dim >= 1, "action_dim", self.action_dim, ">= 1")
+        _require(1 <= self.horizon <= MAX_HORIZON, "horizon", self.horizon, f"in 1..{MAX_HORIZON}")
+        _require(self.state_dim >= 1, "state_dim", self.state_dim, ">= 1")
+        _require(
+            self.hidden_size >= 2 and self.hidden_size % 2 == 0,
+            "hidden_size",
+            self.hidden_size,
+            "even and >= 2",
+        )
+        _require(self.num_layers >= 1, "num_layers", self.num_layers, ">= 1")
+        _require(
+            self.num_heads >= 1 and self.hidden_size % self.num_heads == 0,
+            "num_heads",
+            self.num_heads,
+            f">= 1 and divide hidden_size = {self.hidden_size}",
+        )
+        _require(self.mlp_ratio > 0, "mlp_ratio", self.mlp_ratio, "> 0")
+        _require(self.num_inference_steps >= 1, "num_inference_steps", self.num_inference_steps, ">= 1")
+        _require(self.beta_alpha > 0, "beta_alpha", self.beta_alpha, "> 0")
+        _require(self.beta_beta > 0, "beta_beta", self.beta_beta, "> 0")
+        _require(self.timestep_scale > 0, "timestep_scale", self.timestep_scale, "> 0")
+
+    @property
+    def num_tokens(self) -> int:
+        """Tokens the DiT runs over: the optional state token, then the T action tokens."""
+        return self.horizon + int(self.use_state_token)
 
 
 @dataclass(frozen=True)
@@ -175,7 +240,7 @@ class OneVLAConfig:
     # first gives the history frames. A config.json of one camera list (`cameras`, written before cameras
     # were per task) reads as manipulation's.
     mani_cameras: tuple[str, ...] = ("third_person",)
-    nav_cameras: tuple[str, ...] = ("ego",)
+    nav_cameras: tuple[str, ...] = ("ego",)  # navigation's observation images (see mani_cameras)
     max_history_frames: int = 8  # navigation: earlier frames shown, chosen by history_indices
     use_state: bool = True  # feed the proprioceptive state to the head as a token
     keypoint_dim: int = 6  # (x, y) per keypoint: one map each (loss.lambda_keypoints; 0: no keypoint head)
@@ -203,9 +268,9 @@ class OneVLAConfig:
             raise ConfigError("head.use_state_token needs use_state=True (the token is made from the state)")
 
     def cameras(self, task: str) -> tuple[str, ...]:
-        """The observation images a sample of task type `task` ("mani" or "navi") feeds the model."""
+        """The observation images a sample of task type `task` (TASK_MANI or TASK_NAVI) feeds the model."""
         _choice("task", task, TASKS)
-        return self.nav_cameras if task == "navi" else self.mani_cameras
+        return self.nav_cameras if task == TASK_NAVI else self.mani_cameras
 
 
 def _choice(name: str, value, valid: tuple) -> None:

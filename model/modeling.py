@@ -38,6 +38,8 @@ from onevla.model import batch as B
 from onevla.model.action_head import FlowMatchingActionHead
 from onevla.model.backbone import build_vlm
 from onevla.model.config import (
+    TASK_MANI,
+    TASK_NAVI,
     LossConfig,
     OneVLAConfig,
     config_from_dict,
@@ -241,7 +243,7 @@ class OneVLA(nn.Module):
             actions = batch[B.ACTIONS][idx]
             per_sample = self.head.loss(actions, weights, ctx, state, cfg.noise_draws, draws=draws["noise"])
             out["action"] = (per_sample.sum(), len(idx))
-            for task, select in (("navi", task_is_nav), ("mani", ~task_is_nav)):
+            for task, select in ((TASK_NAVI, task_is_nav), (TASK_MANI, ~task_is_nav)):
                 if select.any():
                     out[f"action/{task}"] = (per_sample[select].sum().detach(), int(select.sum()))
         has_keypoints = batch[B.HAS_KEYPOINTS]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from onevla.errors import CheckpointError, DataError
-from onevla.model.config import read_checkpoint_json
+from onevla.model.config import TASK_MANI, TASK_NAVI, TASKS, read_checkpoint_json
 
 STATS_FILE = "normalizer.json"  # in a checkpoint directory
 EPS_RANGE = 1e-4  # half range floor of a normalised action dim  [action units]
@@ -95,7 +95,7 @@ class Normalizer:
         if len(labels) != len(stats):
             raise DataError(f"from_stats got {len(labels)} labels for the stats of {len(stats)} datasets")
         for label, (task, *pair) in zip(labels, stats, strict=True):
-            if task not in ("navi", "mani"):
+            if task not in TASKS:
                 raise DataError(f"{label}: the task type must be 'navi' or 'mani'; got {task!r}")
             for what, s in zip(("action", "state"), pair, strict=True):
                 for stat in ("q01", "q99", "mean", "std", "count"):
@@ -125,7 +125,7 @@ class Normalizer:
             )
         action_dim = len(stats[0][1]["q01"])
         low, high = np.zeros(action_dim), np.zeros(action_dim)
-        owners = {d: "navi" for d in nav_dims} | {d: "mani" for d in mani_dims}
+        owners = {d: TASK_NAVI for d in nav_dims} | {d: TASK_MANI for d in mani_dims}
         for d in delta_dims:
             own = [a for task, a, _ in stats if task == owners.get(d)]
             if not own:  # no dataset of that task: the dim is never supervised, any finite map will do

@@ -31,6 +31,7 @@ tests/model/test_fast_processor.py proves the two batches identical, bit for bit
 import dataclasses
 import warnings
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,7 +41,7 @@ import torch
 from onevla.errors import CheckpointError, ConfigError
 from onevla.images import resize_square
 from onevla.model import batch as B
-from onevla.model.config import OneVLAConfig, read_checkpoint_json
+from onevla.model.config import TASK_MANI, TASK_NAVI, OneVLAConfig, read_checkpoint_json
 from onevla.model.normalizer import STATS_FILE, Normalizer
 from onevla.model.tokenizer import (
     ACTION_START,
@@ -51,7 +52,6 @@ from onevla.model.tokenizer import (
     load_tokenizer,
 )
 
-NAV, MANI = "navi", "mani"
 PROCESSOR_DIR = "processor"  # in a checkpoint directory
 # Prompts the fast path keeps (least recently used dropped first). The datasets have a few hundred distinct
 # instructions and questions, times at most max_history_frames + 1 image counts: a few thousand keys. The
@@ -100,6 +100,31 @@ def history_indices(t: int, k: int) -> list[int]:
         return []
     k = min(k, t)
     return [int(i) for i in np.round(np.linspace(0, t - 1, k))]
+
+
+def observation_sample(
+    config: OneVLAConfig,
+    task: str,
+    images: dict[str, np.ndarray],
+    instruction: str,
+    state: np.ndarray,
+    step: int = 0,
+    frame_at: Callable[[int], np.ndarray] | None = None,
+) -> Sample:
+    """The `Sample` the model sees for one observation, the one conversion training (a recorded frame) and
+    evaluation (a live observation) share: the cameras the model takes for `task` (`config.cameras`) from
+    `images` (each present), the instruction, the state as float32. A navigation observation at episode
+    step `step` also carries the first camera's earlier frames at `history_indices(step,
+    max_history_frames)`, `frame_at(h)` giving the frame of step h (None: no history, as for a VQA row)."""
+    sample = Sample(
+        images={c: np.asarray(images[c]) for c in config.cameras(task)},
+        instruction=str(instruction),
+        state=np.asarray(state, np.float32),
+        task=task,
+    )
+    if task == TASK_NAVI and frame_at is not None:
+        sample.history = [frame_at(h) for h in history_indices(step, config.max_history_frames)]
+    return sample
 
 
 class OneVLAProcessor:
@@ -183,8 +208,8 @@ class OneVLAProcessor:
         """What a prompt is made of: its images in sequence order (the newest `max_history_frames` history
         frames at the history size, then the task's cameras in config order at the image size, each checked
         and resized) and its text (the question of a VQA sample, else the instruction)."""
-        if sample.task not in (NAV, MANI):
-            raise ConfigError(f"sample task must be {NAV!r} or {MANI!r}; got {sample.task!r}")
+        if sample.task not in (TASK_NAVI, TASK_MANI):
+            raise ConfigError(f"sample task must be {TASK_NAVI!r} or {TASK_MANI!r}; got {sample.task!r}")
         cameras = self.config.cameras(sample.task)
         missing = [c for c in cameras if c not in sample.images]
         if missing:
@@ -342,7 +367,7 @@ class OneVLAProcessor:
             B.IMAGE_GRID_THW: grids,
             B.LABELS: label_t,
             B.IS_VQA: torch.tensor([s.answer is not None for s in samples]),
-            B.TASK_IS_NAV: torch.tensor([s.task == NAV for s in samples]),
+            B.TASK_IS_NAV: torch.tensor([s.task == TASK_NAVI for s in samples]),
         }
         batch.update(self._state_and_actions(samples))
         return batch

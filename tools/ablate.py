@@ -20,12 +20,14 @@ from pathlib import Path
 
 from onevla import outdir
 from onevla.errors import ConfigError
+from onevla.sim import contracts as C
+from onevla.train.config import BOTH_TASKS
 
 ARMS = {  # arm -> (TrainConfig.tasks, single_stage)
-    "mani": ("mani", False),
-    "navi": ("navi", False),
-    "both": ("both", False),
-    "single-stage": ("both", True),
+    C.TASK_MANI: (C.TASK_MANI, False),
+    C.TASK_NAVI: (C.TASK_NAVI, False),
+    BOTH_TASKS: (BOTH_TASKS, False),
+    "single-stage": (BOTH_TASKS, True),
 }
 TABLE_FILE = "ablation.md"
 PLOT_FILE = "ablation.png"
@@ -85,7 +87,7 @@ def data_suites(roots: tuple[str, ...]) -> dict[str, list[str]]:
 def arm_suites(arm: str, suites: dict[str, list[str]]) -> list[str]:
     """The suites arm `arm` is evaluated on: those of the tasks it trains that the data holds."""
     tasks = ARMS[arm][0]
-    wanted = ("mani", "navi") if tasks == "both" else (tasks,)
+    wanted = (C.TASK_MANI, C.TASK_NAVI) if tasks == BOTH_TASKS else (tasks,)
     return [s for task in wanted for s in suites.get(task, [])]
 
 
@@ -188,10 +190,8 @@ def plot_ablation(results: dict[str, dict[str, dict]], path: Path) -> None:
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    outdir.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
-    tmp.replace(path)
 
 
 def ablate_main(config: AblateConfig) -> None:

@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from onevla.sim import contracts as C
+
 OVERHEAD_GOAL = 1.1
 SERVE_GOAL = 1.2
 TASK = "OneVLA/WidowX-PutCarrotOnPlate-v0"
@@ -138,7 +140,7 @@ def _serve_overhead(model_dir: Path, blocks: int) -> dict:
     finally:
         torch.set_num_threads(threads)
     large = _observations(224)[0]
-    size, cameras = local.model.config.vision.image_size, local.model.config.cameras("mani")
+    size, cameras = local.model.config.vision.image_size, local.model.config.cameras(C.TASK_MANI)
     payload = {
         "sent_112": sent,
         "all_cameras_112": len(wire.packb(wire.observation_message(observations[0]))),

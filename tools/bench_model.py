@@ -16,8 +16,8 @@ often the backbone runs; their chunks must agree within `CHUNK_TOLERANCE` at eve
 `ChunkMismatch`), which is also what shows that reusing the hidden states changes nothing.
 
 `flops_per_sample` (presets `tiny`, `small`): the FLOPs of one training sample's forward and backward of the
-trainer's loss (`onevla.train.trainer.model_config`: its noise draws, keypoint loss and loss weights),
-counted by `onevla.tools.flops.count` (FlopCounterMode) on a batch of one, per kind of sample: a
+trainer's loss (`TrainConfig.model_config` of onevla.train.config: its noise draws, keypoint loss and loss
+weights), counted by `onevla.tools.flops.count` (FlopCounterMode) on a batch of one, per kind of sample: a
 manipulation frame (the preset's camera, its keypoints and action chunk), a navigation frame with the full
 history (`max_history_frames` earlier frames) and a VQA row (question and answer, no action). With their
 token counts, they are a record (goal None), not a verdict: they say where a training step's work goes.
@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from onevla.sim import contracts as C
 
 CHUNK_GOAL = {"small": 1.3}  # preset -> goal; other presets are reported without one
 CACHED_GOAL = {"small": 6.0}  # preset -> goal of cached_speedup (value >= goal is ok)
@@ -62,7 +64,7 @@ def _observation(image_size: int, cameras: tuple[str, ...]):
     rng = np.random.default_rng(0)
     images = {c: rng.integers(0, 256, (image_size, image_size, 3), dtype=np.uint8) for c in cameras}
     return Sample(images=images, instruction="put the carrot on the plate", state=np.zeros(14, np.float32),
-                  task="mani")  # fmt: skip
+                  task=C.TASK_MANI)  # fmt: skip
 
 
 def untrained_model(config):
@@ -227,13 +229,14 @@ def flop_samples(config) -> dict:
     state = np.zeros(head.state_dim, np.float32)
     keypoints = np.zeros(config.keypoint_dim, np.float32) if config.keypoint_dim else None
     return {
-        "mani": Sample(images={c: image(size) for c in config.mani_cameras}, instruction=MANI_INSTRUCTION,
-                       state=state, task="mani", actions=actions, keypoints=keypoints),
-        "navi": Sample(images={c: image(size) for c in config.nav_cameras}, instruction=NAV_INSTRUCTION,
-                       state=state, task="navi", actions=actions,
-                       history=[image(history) for _ in range(config.max_history_frames)]),
+        C.TASK_MANI: Sample(images={c: image(size) for c in config.mani_cameras},
+                            instruction=MANI_INSTRUCTION, state=state, task=C.TASK_MANI, actions=actions,
+                            keypoints=keypoints),
+        C.TASK_NAVI: Sample(images={c: image(size) for c in config.nav_cameras}, instruction=NAV_INSTRUCTION,
+                            state=state, task=C.TASK_NAVI, actions=actions,
+                            history=[image(history) for _ in range(config.max_history_frames)]),
         "vqa": Sample(images={c: image(size) for c in config.mani_cameras}, instruction=MANI_INSTRUCTION,
-                      state=state, task="mani", question=VQA_QUESTION, answer=VQA_ANSWER),
+                      state=state, task=C.TASK_MANI, question=VQA_QUESTION, answer=VQA_ANSWER),
     }  # fmt: skip
 
 
@@ -248,9 +251,7 @@ def trainer_config(preset: str):
 def trainer_model_config(preset: str):
     """The OneVLA config `onevla train --preset PRESET` builds (the preset's cameras and sizes, and the
     training recipe's loss: noise draws, keypoint loss)."""
-    from onevla.train.trainer import model_config
-
-    return model_config(trainer_config(preset))
+    return trainer_config(preset).model_config()
 
 
 def flops_per_sample(preset: str) -> dict[str, dict]:

@@ -50,6 +50,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from onevla.sim import contracts as C
+
 SCALING_GOAL = 1.6
 SKIP = 3  # first steps of each run left out of its rate
 BATCH = 16  # global batch of both runs
@@ -76,7 +78,7 @@ def _rate(run: Path) -> float:
 def _train(data: Path, out: Path, processes: int, steps: int) -> None:
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(processes),
            "--master_port", str(29600 + processes), "-m", "onevla.tools.cli", "train", "--preset", "tiny",
-           "--data", str(data), "--out", str(out), "--tasks", "mani", "--steps", str(steps),
+           "--data", str(data), "--out", str(out), "--tasks", C.TASK_MANI, "--steps", str(steps),
            "--batch-size", str(BATCH), "--log-every", "1", "--val-every", "0", "--save-every", "0",
            "--val-batches", "1", "--threads", "1", "--no-progress", "--no-tensorboard"]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -124,7 +126,8 @@ class _Source:
 
     def __init__(self, roots: list[Path], kind: str, mconfig, cache_bytes: int):
         from onevla.tools.bench_model import trainer_config
-        from onevla.train.data import OrderState, TrainData
+        from onevla.train.data import TrainData
+        from onevla.train.order import OrderState
 
         recipe = trainer_config(PERF_PRESET)
         self.kind = kind
@@ -139,9 +142,9 @@ class _Source:
 
 def _draw(sources: dict, mix, step: int, batch: int) -> list:
     """The `batch` samples of step `step`: kinds from `draw_kinds(seed, step)`, items in each source's data
-    order, each sample's shifts from a generator of (seed, step, position): as `train.data.global_batch`
+    order, each sample's shifts from a generator of (seed, step, position): as `train.order.global_batch`
     (without the chain of thought: stages 1 and 2)."""
-    from onevla.train.data import draw_kinds
+    from onevla.train.order import draw_kinds
 
     available = {kind: src.data.size("train", kind) for kind, src in sources.items()}
     kinds = draw_kinds(PERF_SEED, step, batch, mix, available)
@@ -197,12 +200,13 @@ def train_mfu(bridge: Path, blocks: int, batch: int = PERF_BATCH) -> tuple[dict,
 def _train_mfu(bridge: Path, blocks: int, batch: int) -> tuple[dict, dict]:
     from onevla.model import batch as B
     from onevla.tools.flops import MatmulReplay, count
-    from onevla.train.data import FRAME_CACHE_BYTES, Mix
+    from onevla.train.frames import FRAME_CACHE_BYTES
+    from onevla.train.order import Mix
 
     trainer = _Trainer()
     model = trainer.model
-    source = _Source([bridge], "mani", trainer.config, FRAME_CACHE_BYTES)
-    prepared = model.processor(_draw({"mani": source}, Mix(mani=1.0), 0, batch))
+    source = _Source([bridge], C.TASK_MANI, trainer.config, FRAME_CACHE_BYTES)
+    prepared = model.processor(_draw({C.TASK_MANI: source}, Mix(mani=1.0), 0, batch))
     report = count(lambda: trainer.forward_backward(prepared))
     model.zero_grad(set_to_none=True)
     replay = MatmulReplay(report.matmuls)
@@ -244,13 +248,13 @@ def train_speedup(
 
 
 def _train_speedup(mani: list[Path], nav: list[Path], steps: int, batch: int) -> tuple[dict, dict]:
-    from onevla.train.data import Mix
+    from onevla.train.order import Mix
 
     trainer = _Trainer()
     metrics, raw = {}, {}
     for name, mix in (("mani", Mix(mani=1.0)), ("mixed", Mix(navi=NAV_SHARE, mani=1 - NAV_SHARE))):
         times = _speedup_pairs(
-            trainer, f"train_speedup_{name}", mix, {"mani": mani, "navi": nav}, steps, batch
+            trainer, f"train_speedup_{name}", mix, {C.TASK_MANI: mani, C.TASK_NAVI: nav}, steps, batch
         )
         ratios = [r / f for r, f in zip(times["reference"], times["fast"], strict=True)]
         value = float(statistics.median(ratios))
@@ -268,7 +272,7 @@ def _speedup_pairs(trainer: "_Trainer", name: str, mix, roots: dict, steps: int,
     """Seconds of `steps` timed pairs of whole training steps on batches of `mix` from the datasets `roots`
     (kind -> root), after `PERF_WARMUP` untimed pairs: per path ("reference", "fast") the steps' and, with
     the suffixes of `PHASES`, their phases'."""
-    from onevla.train.data import FRAME_CACHE_BYTES
+    from onevla.train.frames import FRAME_CACHE_BYTES
 
     processor = trainer.model.processor
     paths = {}  # "reference" / "fast" -> (sources, the processor's fast flag)

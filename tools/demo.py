@@ -23,9 +23,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from onevla.errors import ConfigError
+from onevla.sim import contracts as C
+from onevla.train.config import BOTH_TASKS
 
 SUITES = {"bridge": ("bridge",), "nav": ("r2r", "rxr"), "both": ("bridge", "r2r", "rxr")}  # --suite: recorded
-TASKS = {"bridge": "mani", "nav": "navi", "both": "both"}  # --suite -> the training run's --tasks
+TASKS = {
+    "bridge": C.TASK_MANI,
+    "nav": C.TASK_NAVI,
+    "both": BOTH_TASKS,
+}  # --suite -> the training run's --tasks
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,7 @@ def demo(config: DemoConfig) -> dict[str, dict]:
     from onevla.eval.evaluate import EvalConfig, evaluate
     from onevla.eval.policy_config import PolicyConfig
     from onevla.sim.recording.generate import GenerateConfig, generate
-    from onevla.train.config import TrainConfig
+    from onevla.train.config import TrainConfig, model_overrides
     from onevla.train.trainer import train_to_end
 
     out = Path(config.out)
@@ -103,7 +109,8 @@ def demo(config: DemoConfig) -> dict[str, dict]:
     data = tuple(str(data_dir(out, s)) for s in suites)
     # five checkpoints, so `onevla eval --policy "checkpoint:OUT/train/step-*"` draws its learning curve
     train_config = TrainConfig(preset="tiny", data=data, out=str(run), tasks=TASKS[config.suite],
-                               steps=config.steps, state_dropout=config.state_dropout, seed=config.seed,
+                               steps=config.steps, seed=config.seed,
+                               model=model_overrides(loss={"state_dropout": config.state_dropout}),
                                save_every=max(config.steps // 5, 1))  # fmt: skip
     train_to_end(train_config)
     times["train_s"] = time.perf_counter() - t0

@@ -1,4 +1,5 @@
-"""Checkpoints of a run: atomic directories, a `last` pointer, and everything an exact resume needs.
+"""Checkpoints of a run: atomic directories, a `last` pointer, and everything an exact resume needs (the
+names and the torch-free read side are checkpoint_layout.py's, which evaluation imports).
 
 Layout: `RUN/checkpoints/step-0000500/` holds the model as `OneVLA.save_pretrained` writes it (config.json,
 model.safetensors, processor/, normalizer.json), `ema.safetensors` (the EMA weights, same keys), the
@@ -15,36 +16,24 @@ warning naming both, to the newest earlier checkpoint whose files all load.
 
 import json
 import os
-import re
 import shutil
 import warnings
 from pathlib import Path
 
 import torch
 
-from onevla.errors import CheckpointError, ConfigError
-
-CHECKPOINTS = "checkpoints"
-LAST = "last"  # a text file holding the name of the newest complete checkpoint directory
-TMP_PREFIX = ".tmp-"
-EMA_FILE = "ema.safetensors"
-TRAINER_STATE = "trainer_state.pt"
-TRAIN_STATE = "train_state.json"
-# train_state.json's record of what the checkpoint learned from (`trainer.trained_record`); checkpoints saved
-# before it existed lack it, so it is read where present, never required
-TRAINED = "trained"
-TRAIN_SECONDS = "train_s"  # train_state.json and metrics rows: wall seconds in the training loop so far
-
-
-STEP_DIR = re.compile(r"step-(\d+)")
-# train_state.json: key -> (type, what it is); the trainer writes them, a resume reads them
-TRAIN_STATE_KEYS = {"step": (int, "the optimiser steps done"), "order": (dict, "the data-order state"),
-                    "world_size": (int, "the process count"), "batch_size": (int, "the global batch"),
-                    "config": (dict, "the run's resolved TrainConfig")}  # fmt: skip
-
-
-def step_dir_name(step: int) -> str:
-    return f"step-{step:07d}"
+from onevla.errors import CheckpointError
+from onevla.train.checkpoint_layout import (
+    CHECKPOINTS,
+    EMA_FILE,
+    LAST,
+    STEP_DIR,
+    TMP_PREFIX,
+    TRAIN_STATE,
+    TRAINER_STATE,
+    read_train_state,
+    step_dir_name,
+)
 
 
 def save_checkpoint(run: Path, step: int, model, ema, optimizer, scheduler, state: dict) -> Path:
@@ -71,19 +60,6 @@ def save_checkpoint(run: Path, step: int, model, ema, optimizer, scheduler, stat
     pointer.write_text(final.name)
     os.replace(pointer, root / LAST)
     return final
-
-
-def last_checkpoint(run: Path) -> Path | None:
-    """The directory `last` points at, or None when the run has no complete checkpoint. Its files are not
-    read: `verify_checkpoint` checks them (and `resume_checkpoint` falls back past a damaged one)."""
-    root = Path(run) / CHECKPOINTS
-    pointer = root / LAST
-    if not pointer.is_file():
-        return None
-    path = root / pointer.read_text().strip()
-    if not (path / TRAIN_STATE).is_file():
-        raise ConfigError(f"{pointer} points at {path.name}, which is not a complete checkpoint")
-    return path
 
 
 def verify_checkpoint(path: Path) -> None:
@@ -147,27 +123,6 @@ def remove_partial(run: Path) -> None:
     root = Path(run) / CHECKPOINTS
     for tmp in root.glob(TMP_PREFIX + "*"):
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-def read_train_state(path: Path) -> dict:
-    """train_state.json of a checkpoint, its keys and their types checked (a CheckpointError naming it)."""
-    from onevla.model.config import read_checkpoint_json
-
-    file = Path(path) / TRAIN_STATE
-    state = read_checkpoint_json(file)
-    for key, (kind, what) in TRAIN_STATE_KEYS.items():
-        if key not in state:
-            raise CheckpointError(f"{file} lacks {key!r} ({what})")
-        value = state[key]
-        if isinstance(value, bool) or not isinstance(value, kind) or (kind is int and value < 0):
-            expected = "an int >= 0" if kind is int else "a JSON object"
-            raise CheckpointError(f"{file}: {key} ({what}) must be {expected}; got {value!r}")
-    prints = state.get("data_fingerprints", [])  # absent in checkpoints saved before they were recorded
-    if not isinstance(prints, list) or not all(isinstance(p, str) for p in prints):
-        raise CheckpointError(
-            f"{file}: data_fingerprints must be a list of strings, one per dataset; got {prints!r}"
-        )
-    return state
 
 
 def _load_trainer_state(file: Path, mmap: bool = False) -> dict:

@@ -1,6 +1,6 @@
 """`onevla train`: the training loop, read top to bottom.
 
-One optimiser step = one global batch (`batch_size` samples drawn by `train.data.global_batch` from the
+One optimiser step = one global batch (`batch_size` samples drawn by `train.order.global_batch` from the
 stage's mix: the same list whatever the number of processes) split into `world_size * grad_accum`
 micro-batches; this process computes its `grad_accum` of them, DDP averages the gradients. Flow noise is
 drawn per (seed, step, micro-batch), so a 2-process run equals a 1-process run with twice the accumulation.
@@ -11,6 +11,9 @@ continues the same losses; metrics.jsonl lines past the checkpoint (logged befor
 so is a line the kill cut short. A last checkpoint damaged after its save is named and passed over for the
 newest complete one (`checkpoint.resume_checkpoint`). The resumed run may have moved (another `--out`) and
 may name its datasets by other paths: they are compared by the fingerprint of their `meta/` files.
+
+A finished run is trained further with `--extend-steps N` (`TrainConfig.extend_steps`): the same loop resumed
+past `steps`, where `stage_at` gives the last stage and the warm-up + cosine schedule stays at its floor.
 
 Processes: under `torchrun`, each rank trains on its share; only rank 0 writes (checkpoints, logs,
 TensorBoard) and validates. gloo on a CPU, NCCL on GPUs.
@@ -31,19 +34,15 @@ import torch
 
 from onevla import outdir
 from onevla.errors import CheckpointError, ConfigError
+from onevla.model.config import config_from_dict, config_to_dict, read_checkpoint_json
+from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.train import checkpoint as ckpt
+from onevla.train import checkpoint_layout as layout
 from onevla.train.config import TrainConfig, stage_at, stages, tasks_held
-from onevla.train.data import (
-    RECORDED_SETTINGS,
-    OrderState,
-    TrainData,
-    draw_kinds,
-    global_batch,
-    shard,
-    shard_range,
-)
+from onevla.train.data import RECORDED_SETTINGS, TrainData
 from onevla.train.optim import EMA, GROUPS, make_optimizer, warmup_cosine
+from onevla.train.order import KINDS, OrderState, draw_kinds, global_batch, shard, shard_range
 from onevla.train.validation import validate
 
 CONFIG_FILE = "train_config.json"
@@ -51,43 +50,28 @@ METRICS_FILE = "metrics.jsonl"
 DATA_FILE = "data.json"
 TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/keypoints", "loss/action/mani",
          "loss/action/navi")  # fmt: skip
-# Fields a resume may change; any other difference from the saved config is refused. `out`: a run may be
-# moved, it is wherever its checkpoints are. `frame_cache_mb` and `fast_processor` decide how a batch is
-# made, never what it holds (and runs saved before they existed lack them). `data` and `backbone_path` are
-# compared as data, not strings.
+# Fields a resume may change; any other difference from the saved config is refused (fields are compared by
+# their dotted names, `model.vision.tower`). `out`: a run may be moved, it is wherever its checkpoints are.
+# `frame_cache_mb` and `fast_processor` decide how a batch is made, never what it holds (and runs saved
+# before they existed lack them). `extend_steps` may grow (`_check_extension` checks it against the step
+# reached). `data` is compared by fingerprint, the backbone's directories as paths, not strings.
 RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device", "out", "frame_cache_mb",
-                     "fast_processor"}  # fmt: skip
-PATH_FIELDS = {"data", "backbone_path"}
+                     "fast_processor", "extend_steps"}  # fmt: skip
+BACKBONE_PATHS = ("model.backbone.path", "model.backbone.tokenizer")
+PATH_FIELDS = {"data", *BACKBONE_PATHS}
 
 
 def trained_record(plan: list, described: dict) -> dict:
     """What a checkpoint learned from, saved in its train_state.json so a checkpoint copied out of its run
     still tells it (eval warns on a mismatch): the embodied tasks its stages trained ("mani", "navi"), and
     per dataset its task type, suite(s) and the env settings it was recorded with (`TrainData.describe`)."""
-    tasks = {kind for stage in plan for kind, w in stage.mix.weights().items() if w > 0 and kind != "vqa"}
+    kinds = {kind for stage in plan for kind, w in stage.mix.weights().items() if w > 0}
+    tasks = kinds & set(C.TASK_TYPES)
     keys = ("task_type", "suites", *RECORDED_SETTINGS)
     return {
         "tasks": sorted(tasks),
         "datasets": [{k: d[k] for k in keys if k in d} for d in described["datasets"]],
     }
-
-
-def model_config(config: TrainConfig):
-    """The OneVLA config of a resolved training config (its preset plus the overridden fields)."""
-    from onevla.model.config import make_config
-
-    overrides: dict = {"loss": {"noise_draws": config.noise_draws, "state_dropout": config.state_dropout,
-                                "lambda_keypoints": config.lambda_keypoints}}  # fmt: skip
-    for name in ("mani_cameras", "nav_cameras"):
-        if getattr(config, name):
-            overrides[name] = getattr(config, name)
-    if config.image_size:
-        overrides["vision"] = {"image_size": config.image_size}
-    if config.horizon:
-        overrides["head"] = {"horizon": config.horizon}
-    if config.preset == "paper":
-        overrides["backbone"] = {"path": config.backbone_path}
-    return make_config(config.preset, **overrides)
 
 
 def _step_seed(seed: int, step: int, micro: int) -> int:
@@ -150,17 +134,43 @@ def _data_difference(saved: list[str], now: list[str], saved_prints: list[str] |
     return None
 
 
-def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, fingerprints: list[str]) -> None:
+def _flat(values: dict, prefix: str = "") -> dict:
+    """Nested config values by dotted name: {"model.vision.tower": "cnn", ...}."""
+    flat = {}
+    for key, value in values.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
+
+
+def _checkpoint_model(last: Path) -> dict:
+    """The model config of checkpoint `last` (its config.json) as `TrainConfig.model` holds it: for a run
+    saved before the model's config was part of the run's, whose train_config.json lacks `model`."""
+    from onevla.model.modeling import CONFIG_FILE as MODEL_CONFIG_FILE
+
+    values = read_checkpoint_json(last / MODEL_CONFIG_FILE)
+    values.pop("model_type", None)
+    model = config_to_dict(config_from_dict(values))
+    del model["preset"]
+    return model
+
+
+def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, fingerprints: list[str],
+                  checkpoint: Path | None = None) -> None:  # fmt: skip
+    """Refuse a resume whose config differs from the run's in what a step computes, naming each field. The
+    model config of a run saved before train_config.json held it is the `checkpoint`'s (resumed from)."""
     saved = dict(state["config"])
-    if "cameras" in saved:  # saved before cameras were per task: its one list was manipulation's
-        saved.setdefault("mani_cameras", saved.pop("cameras"))
-        saved.setdefault("nav_cameras", [])
-    now = dataclasses.asdict(config)
+    if "model" not in saved and checkpoint is not None:
+        saved["model"] = _checkpoint_model(checkpoint)
+    before, now = _flat(saved), _flat(dataclasses.asdict(config))
     ignored = RESUMABLE_CHANGES | PATH_FIELDS
-    diffs = [f"{k} {saved.get(k)!r} -> {now[k]!r}" for k in now
-             if k not in ignored and json.dumps(now[k]) != json.dumps(saved.get(k))]  # fmt: skip
-    if Path(saved.get("backbone_path") or ".").resolve() != Path(now["backbone_path"] or ".").resolve():
-        diffs.append(f"backbone_path {saved.get('backbone_path')!r} -> {now['backbone_path']!r}")
+    diffs = [f"{k} {before.get(k)!r} -> {now[k]!r}" for k in now
+             if k not in ignored and json.dumps(now[k]) != json.dumps(before.get(k))]  # fmt: skip
+    for k in BACKBONE_PATHS:
+        if Path(before.get(k) or ".").resolve() != Path(now[k] or ".").resolve():
+            diffs.append(f"{k} {before.get(k)!r} -> {now[k]!r}")
     saved_prints = state.get("data_fingerprints")
     if not (isinstance(saved_prints, list) and len(saved_prints) == len(saved.get("data") or ())):
         saved_prints = None
@@ -169,12 +179,42 @@ def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, finge
         diffs.append(f"data {list(saved.get('data') or ())!r} -> {list(now['data'])!r} ({data})")
     if diffs:
         raise ConfigError(
-            f"--resume of {run} with a different config: {', '.join(diffs)}; resume with the run's own "
-            "settings (train_config.json) or start a new --out"
+            f"--resume of {run} with a different config: {', '.join(diffs)}; {_further(before, now)}resume "
+            "with the run's own settings (train_config.json) or start a new --out"
         )
     if state["world_size"] != world:
         print(f"note: resuming on {world} processes (saved on {state['world_size']}); the data order and the "
               "per-step results do not depend on the process count", file=sys.stderr)  # fmt: skip
+
+
+def _further(before: dict, now: dict) -> str:
+    """For a resume with other --steps: how to train the finished run further instead ("" for any other)."""
+    if before.get("steps") == now["steps"]:
+        return ""
+    more = now["steps"] - before["steps"] if isinstance(before.get("steps"), int) else 0
+    return (
+        f"--steps plans the run's curriculum and learning-rate schedule, so a resume keeps it: to train the "
+        f"finished run further, keep --steps {before.get('steps')} and add --extend-steps "
+        f"{more if more > 0 else 'N'} (the extra steps train its last stage at the cosine's floor rate); "
+        "otherwise "
+    )
+
+
+def _check_extension(run: Path, config: TrainConfig, done: int) -> None:
+    """The step `done` a resume starts from against the steps asked for: `--extend-steps` trains a finished
+    run only, and a run trained past the steps asked for is resumed only with `--extend-steps` that far."""
+    if config.extend_steps is not None and done < config.steps:
+        raise ConfigError(
+            f"--extend-steps trains a finished run further, and {run} is at step {done} of its --steps "
+            f"{config.steps}: finish it first (--resume without --extend-steps), then extend it"
+        )
+    if done > config.total_steps:
+        extension = f" + --extend-steps {config.extend_steps}" if config.extend_steps else ""
+        raise ConfigError(
+            f"{run} has trained to step {done}, past the {config.total_steps} asked for (--steps "
+            f"{config.steps}{extension}): pass --extend-steps {done - config.steps} to resume it where it "
+            "is, or more to train it further"
+        )
 
 
 def train(config: TrainConfig, until_step: int | None = None) -> dict:
@@ -206,13 +246,13 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
                           f"grad_accum {config.grad_accum}")  # fmt: skip
 
     # --- data, model, optimiser ---------------------------------------------------------------------
-    mconfig = model_config(config)
+    mconfig = config.model_config()
     data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed,
                      frame_cache_bytes=config.frame_cache_mb << 20)  # fmt: skip
     if config.tasks is None:  # what the datasets hold (recorded so in train_config.json)
         config = dataclasses.replace(config, tasks=tasks_held(data.task_types))
     plan = stages(config)
-    available = {k: data.size("train", k) for k in ("mani", "navi", "vqa")}
+    available = {k: data.size("train", k) for k in KINDS}
     for stage in plan:  # a stage that asks for a kind the data lacks fails now, not hours in
         try:
             draw_kinds(config.seed, 0, 1, stage.mix, available)
@@ -224,14 +264,20 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
     fingerprints = [dataset_fingerprint(root) for root in config.data]
     described = data.describe()
     trained = trained_record(plan, described)
-    last = ckpt.resume_checkpoint(run) if config.resume else None
-    if config.resume and last is None:
-        raise ConfigError(f"--resume: {run} has no complete checkpoint to resume from")
-    if not config.resume and last is None and ckpt.last_checkpoint(run) is not None:
-        raise ConfigError(f"{run} already holds a run; pass --resume to continue it or choose another --out")
+    resuming = config.resume or config.extend_steps is not None  # an extension continues a finished run
+    last = ckpt.resume_checkpoint(run) if resuming else None
+    if resuming and last is None:
+        flag = "--extend-steps (it trains a finished run further)" if config.extend_steps else "--resume"
+        raise ConfigError(f"{flag}: {run} has no complete checkpoint to resume from")
+    if not resuming and layout.last_checkpoint(run) is not None:
+        raise ConfigError(
+            f"{run} already holds a run; pass --resume to continue it (--extend-steps N to train it further "
+            "once it has finished) or choose another --out"
+        )
     if last is not None:
         state, trainer_state = ckpt.load_train_state(last)
-        _check_resume(run, config, state, dist.world, fingerprints)
+        _check_resume(run, config, state, dist.world, fingerprints, last)
+        _check_extension(run, config, state["step"])
         model = OneVLA.from_pretrained(last, device=device)
         model.processor.fast = config.fast_processor
     else:
@@ -255,12 +301,12 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
         if ema is not None:
             from safetensors.torch import load_model
 
-            if not (last / ckpt.EMA_FILE).is_file():
+            if not (last / layout.EMA_FILE).is_file():
                 raise CheckpointError(
-                    f"{last / ckpt.EMA_FILE} is missing; this run keeps EMA weights (ema_decay "
+                    f"{last / layout.EMA_FILE} is missing; this run keeps EMA weights (ema_decay "
                     f"{config.ema_decay}): restore it or resume from another checkpoint"
                 )
-            load_model(ema.model, str(last / ckpt.EMA_FILE), device=str(device))
+            load_model(ema.model, str(last / layout.EMA_FILE), device=str(device))
         start = state["step"]
     net = model
     if dist.world > 1:
@@ -274,10 +320,11 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
         (run / DATA_FILE).write_text(json.dumps(described, indent=1))
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" and config.bf16
                 else nullcontext())  # fmt: skip
-    end = config.steps if until_step is None else min(config.steps, until_step)
+    total = config.total_steps  # `steps`, and past them when a finished run is extended
+    end = total if until_step is None else min(total, until_step)
     bar = _progress(config, start, dist.main)
     summary: dict = {"run": str(run), "step": start}
-    clock, before_s = time.perf_counter(), float(state.get(ckpt.TRAIN_SECONDS, 0.0)) if state else 0.0
+    clock, before_s = time.perf_counter(), float(state.get(layout.TRAIN_SECONDS, 0.0)) if state else 0.0
 
     def train_s() -> float:
         """Wall seconds in the training loop so far, over every resume (logged; learning curves read it)."""
@@ -288,8 +335,8 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
             return
         train_state = {"step": step, "order": order.state_dict(), "world_size": dist.world,
                        "batch_size": config.batch_size, "config": dataclasses.asdict(config),
-                       "data_fingerprints": fingerprints, ckpt.TRAINED: trained,
-                       ckpt.TRAIN_SECONDS: train_s()}  # fmt: skip
+                       "data_fingerprints": fingerprints, layout.TRAINED: trained,
+                       layout.TRAIN_SECONDS: train_s()}  # fmt: skip
         ckpt.save_checkpoint(run, step, model, ema, optimizer, schedule, train_state)
 
     # --- the loop --------------------------------------------------------------------------------------
@@ -332,18 +379,18 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{values['loss']:.4f}", samples_s=f"{rate:.1f}", stage=stage.name)
-        if log is not None and (done % config.log_every == 0 or done == config.steps):
+        if log is not None and (done % config.log_every == 0 or done == total):
             lrs = {f"lr/{g['name']}": g["lr"] for g in optimizer.param_groups}
             log.write({"step": done, "stage": stage.name, "stage_index": stage_index, **values, **lrs,
-                       "samples_per_s": rate, ckpt.TRAIN_SECONDS: train_s()})  # fmt: skip
+                       "samples_per_s": rate, layout.TRAIN_SECONDS: train_s()})  # fmt: skip
         val_due = config.val_every and done % config.val_every == 0
-        if dist.main and (val_due or done == config.steps):
+        if dist.main and (val_due or done == total):
             val = validate(ema.model if ema is not None else model, data, config.batch_size,
                            config.val_batches, device)  # fmt: skip
             model.train()
             if val:
                 log.write({"step": done, "stage": stage.name, **val})
-        if (config.save_every and done % config.save_every == 0) or done == config.steps:
+        if (config.save_every and done % config.save_every == 0) or done == total:
             save(done)
         summary = {"run": str(run), "step": done, "metrics": values, "stage": stage.name}
     summary = {"rank": dist.rank, "param_digest": parameter_digest(model), **summary}
@@ -369,7 +416,7 @@ def _progress(config: TrainConfig, start: int, main: bool):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=config.steps, initial=start, desc="train", unit="step", dynamic_ncols=True)
+    return tqdm(total=config.total_steps, initial=start, desc="train", unit="step", dynamic_ncols=True)
 
 
 class _Log:
@@ -423,10 +470,11 @@ def _record(line: str) -> dict | None:
 
 
 def train_to_end(config: TrainConfig) -> bool:
-    """Train the run at `config.out` to `config.steps`: from scratch, by resuming it, or not at all when its
-    last checkpoint already has them (the demo and the ablations rerun this way). Whether it trained."""
-    last = ckpt.last_checkpoint(config.out)
-    if last is not None and ckpt.read_train_state(last)["step"] >= config.steps:
+    """Train the run at `config.out` to `config.steps` (and its `extend_steps`): from scratch, by resuming it,
+    or not at all when its last checkpoint already has them (the demo and the ablations rerun this way).
+    Whether it trained."""
+    last = layout.last_checkpoint(config.out)
+    if last is not None and layout.read_train_state(last)["step"] >= config.resolved().total_steps:
         return False
     train(dataclasses.replace(config, resume=last is not None))
     return True

@@ -19,6 +19,9 @@ import dataclasses
 import numpy as np
 import torch
 
+from onevla.sim import contracts as C
+from onevla.train.order import KINDS
+
 VAL_SEED = 12345  # flow noise of validation, fixed so that steps compare
 
 
@@ -35,7 +38,7 @@ def validate(model, data, batch_size: int, batches: int, device) -> dict[str, fl
     layout = model.config.layout
     out: dict[str, float] = {}
     model.eval()
-    for kind in ("mani", "navi", "vqa"):
+    for kind in KINDS:
         if data.size("val", kind) == 0:
             continue
         samples = val_samples(data, kind, batch_size * batches)
@@ -63,7 +66,7 @@ def validate(model, data, batch_size: int, batches: int, device) -> dict[str, fl
             pred = model.sample_actions(plain, seed=VAL_SEED + start)  # (B, T, A) env units
             label = np.stack([s.actions for s in chunk])
             mask = np.stack([s.chunk_mask for s in chunk]).astype(bool)  # (B, T)
-            if kind == "mani":
+            if kind == C.TASK_MANI:
                 deltas = list(layout.delta_dims)
                 err = np.abs(pred[..., deltas] - label[..., deltas]).mean(-1)
                 sums.setdefault("l1_delta", []).append(float(err[mask].mean()))

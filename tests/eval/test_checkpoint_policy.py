@@ -27,10 +27,10 @@ from onevla.eval.rollout import run_episode
 from onevla.model import batch as B
 from onevla.model.processor import history_indices
 from onevla.sim import contracts as C
-from onevla.train import checkpoint as ckpt
-from onevla.train.config import TrainConfig
+from onevla.train import checkpoint_layout as layout
+from onevla.train.config import TrainConfig, model_overrides
 from onevla.train.data import TrainData
-from onevla.train.trainer import model_config, train
+from onevla.train.trainer import train
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "train"))
 from train_helpers import write_dataset  # tests/train is not a package: imported from its folder
@@ -47,8 +47,8 @@ def run(tmp_path_factory):
     write_dataset(root / "mani", [6] * 4, "mani", seed=0)
     config = TrainConfig(
         preset="tiny", data=(str(root / "mani"),), out=str(root / "run"), tasks="mani", steps=2, batch_size=4,
-        image_size=32, mani_cameras=CAMERAS, save_every=0, val_every=0, progress=False, tensorboard=False,
-        threads=1, warmup_steps=1, val_episodes=0.25,
+        model=model_overrides(vision={"image_size": 32}, mani_cameras=CAMERAS), save_every=0, val_every=0,
+        progress=False, tensorboard=False, threads=1, warmup_steps=1, val_episodes=0.25,
     )  # fmt: skip
     train(config)
     return root / "run", root / "mani", config
@@ -112,7 +112,7 @@ def _nav_obs(step: int, size: int = 28) -> dict:
 # --- checkpoints ----------------------------------------------------------------------------------------
 def test_resolve_checkpoint_accepts_run_step_and_model_directory(run):
     run_dir = run[0]
-    step_dir = run_dir / ckpt.CHECKPOINTS / ckpt.step_dir_name(2)
+    step_dir = run_dir / layout.CHECKPOINTS / layout.step_dir_name(2)
     assert resolve_checkpoint(str(run_dir)) == step_dir
     assert resolve_checkpoint(str(run_dir / "step-0000002")) == step_dir
     assert resolve_checkpoint(str(run_dir / "2")) == step_dir
@@ -138,17 +138,17 @@ def test_execute_beyond_the_horizon_is_refused_at_load(run):
 
 
 def test_ema_weights_by_default_raw_on_request_and_a_warning_without_ema(run, policy, tmp_path):
-    assert policy.weights == ckpt.EMA_FILE
+    assert policy.weights == layout.EMA_FILE
     assert CheckpointPolicy(str(run[0]), PolicyConfig(weights="raw")).weights == "model.safetensors"
     bare = tmp_path / "bare"
-    shutil.copytree(resolve_checkpoint(str(run[0])), bare, ignore=shutil.ignore_patterns(ckpt.EMA_FILE))
+    shutil.copytree(resolve_checkpoint(str(run[0])), bare, ignore=shutil.ignore_patterns(layout.EMA_FILE))
     with pytest.warns(UserWarning, match="no ema.safetensors"):
         assert CheckpointPolicy(str(bare)).weights == "model.safetensors"
 
 
 def test_info_is_json_and_names_checkpoint_step_weights_and_stats(policy):
     info = json.loads(json.dumps(policy.info()))
-    assert info["step"] == 2 and info["weights"] == ckpt.EMA_FILE and info["policy"] == "checkpoint"
+    assert info["step"] == 2 and info["weights"] == layout.EMA_FILE and info["policy"] == "checkpoint"
     assert info["normalizer"] == policy.model.processor.normalizer.fingerprint()
     assert info["config"]["execute"] == 2 and Path(info["checkpoint"]).name == "step-0000002"
 
@@ -231,7 +231,7 @@ def test_chain_of_thought_keeps_one_text_per_model_call(env, run):
 # --- preprocessing ----------------------------------------------------------------------------------------
 def test_train_and_eval_preprocess_a_recorded_frame_identically(run, policy):
     _, data_dir, config = run
-    data = TrainData([str(data_dir)], model_config(config.resolved()), config.val_episodes, config.seed)
+    data = TrainData([str(data_dir)], config.model_config(), config.val_episodes, config.seed)
     item = 3
     trained = data.sample("train", "mani", item, np.random.default_rng(0), augment_px=0)
     obs = {

@@ -11,7 +11,7 @@ from onevla.errors import ConfigError
 from onevla.eval.curve import CURVE_FILE, _points, expand_checkpoints, write_curve
 from onevla.eval.evaluate import EvalConfig, evaluate
 from onevla.sim import contracts as C
-from onevla.train import checkpoint as ckpt
+from onevla.train import checkpoint_layout as layout
 from onevla.train.trainer import train
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
@@ -25,11 +25,11 @@ TASK = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 
 def _fake_run(root: Path, steps: list[int], partial: int | None = None) -> Path:
     for step in steps:
-        d = root / ckpt.CHECKPOINTS / ckpt.step_dir_name(step)
+        d = root / layout.CHECKPOINTS / layout.step_dir_name(step)
         d.mkdir(parents=True)
         (d / "config.json").write_text("{}")
     if partial is not None:  # a directory the save never finished: no config.json
-        (root / ckpt.CHECKPOINTS / ckpt.step_dir_name(partial)).mkdir(parents=True)
+        (root / layout.CHECKPOINTS / layout.step_dir_name(partial)).mkdir(parents=True)
     return root
 
 
@@ -38,7 +38,7 @@ def test_a_step_glob_expands_to_every_saved_checkpoint_in_step_order(tmp_path):
     names = expand_checkpoints(("expert", f"checkpoint:{run}/step-*", f"blind:{run}/20"))
     assert names == ("expert", f"checkpoint:{run}/20", f"checkpoint:{run}/500", f"checkpoint:{run}/1000",
                      f"blind:{run}/20")  # fmt: skip
-    (tmp_path / "empty" / ckpt.CHECKPOINTS).mkdir(parents=True)
+    (tmp_path / "empty" / layout.CHECKPOINTS).mkdir(parents=True)
     with pytest.raises(ConfigError, match="has no saved checkpoints"):
         expand_checkpoints((f"checkpoint:{tmp_path / 'empty'}/step-*",))
 
@@ -48,9 +48,11 @@ def _summary(tmp_path: Path, rates: dict[int, float], task_type: str = C.TASK_MA
     run = tmp_path / "run"
     policies, checkpoints = {}, {}
     for step, rate in rates.items():
-        model_dir = run / ckpt.CHECKPOINTS / ckpt.step_dir_name(step)
+        model_dir = run / layout.CHECKPOINTS / layout.step_dir_name(step)
         model_dir.mkdir(parents=True)
-        (model_dir / ckpt.TRAIN_STATE).write_text(json.dumps({"step": step, ckpt.TRAIN_SECONDS: 6.0 * step}))
+        (model_dir / layout.TRAIN_STATE).write_text(
+            json.dumps({"step": step, layout.TRAIN_SECONDS: 6.0 * step})
+        )
         name = f"checkpoint:{run}/{step}"
         task = {"episodes": 10, "success_rate": rate, "oracle_success_rate": min(1.0, rate + 0.2)}
         policies[name] = {"tasks": {TASK: task}}

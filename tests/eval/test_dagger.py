@@ -12,7 +12,7 @@ from onevla.eval.dagger import dagger
 from onevla.sim.data import schema as S
 from onevla.sim.data.reader import DatasetReader
 from onevla.sim.recording.generate import GenerateConfig, generate
-from onevla.train.config import TrainConfig
+from onevla.train.config import TrainConfig, model_overrides
 from onevla.train.trainer import train
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
@@ -27,8 +27,9 @@ def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("dagger")
     write_dataset(root / "navi", [6] * 4, "navi", seed=0)
     train(TrainConfig(preset="tiny", data=(str(root / "navi"),), out=str(root / "run"), tasks="navi",
-                      steps=2, batch_size=4, image_size=32, save_every=0, val_every=0, progress=False,
-                      tensorboard=False, threads=1, warmup_steps=1, val_episodes=0.25))  # fmt: skip
+                      steps=2, batch_size=4, model=model_overrides(vision={"image_size": 32}), save_every=0,
+                      val_every=0, progress=False, tensorboard=False, threads=1, warmup_steps=1,
+                      val_episodes=0.25))  # fmt: skip
     return root / "run"
 
 

@@ -272,14 +272,15 @@ def tiny_run(tmp_path_factory):
     sys.path.insert(0, str(Path(__file__).parents[1] / "train"))
     from train_helpers import write_dataset
 
-    from onevla.train.config import TrainConfig
+    from onevla.train.config import TrainConfig, model_overrides
     from onevla.train.trainer import train
 
     root = tmp_path_factory.mktemp("tiny_run")
     write_dataset(root / "data", [6] * 4, "mani", seed=0)
     train(TrainConfig(preset="tiny", data=(str(root / "data"),), out=str(root / "run"), tasks="mani", steps=2,
-                      batch_size=4, image_size=32, save_every=0, val_every=0, progress=False,
-                      tensorboard=False, threads=1, warmup_steps=1, val_episodes=0.25))  # fmt: skip
+                      batch_size=4, model=model_overrides(vision={"image_size": 32}), save_every=0,
+                      val_every=0, progress=False, tensorboard=False, threads=1, warmup_steps=1,
+                      val_episodes=0.25))  # fmt: skip
     return root / "run"
 
 

@@ -11,7 +11,7 @@ from onevla.errors import ConfigError
 from onevla.eval.probe import ProbeConfig, fit_first_action, probe
 from onevla.sim import contracts as C
 from onevla.sim.registry import get_suite
-from onevla.train.config import TrainConfig
+from onevla.train.config import TrainConfig, model_overrides
 from onevla.train.trainer import train
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "train"))
@@ -30,8 +30,9 @@ def test_the_fit_recovers_known_weights_on_source_and_target_directions():
 def test_a_tiny_checkpoint_is_probed_on_every_bridge_task(tmp_path):
     write_dataset(tmp_path / "mani", [6] * 4, C.TASK_MANI, keypoints=True)
     train(TrainConfig(preset="tiny", data=(str(tmp_path / "mani"),), out=str(tmp_path / "run"), tasks="mani",
-                      steps=2, batch_size=4, image_size=32, save_every=0, val_every=0, progress=False,
-                      tensorboard=False, threads=1, warmup_steps=1, val_episodes=0.25))  # fmt: skip
+                      steps=2, batch_size=4, model=model_overrides(vision={"image_size": 32}), save_every=0,
+                      val_every=0, progress=False, tensorboard=False, threads=1, warmup_steps=1,
+                      val_episodes=0.25))  # fmt: skip
     out = tmp_path / "probe.json"
     result = probe(
         ProbeConfig(checkpoint=str(tmp_path / "run"), episodes=3, draws=1, threads=1, json=str(out))

@@ -1,7 +1,15 @@
 import pytest
 
 from onevla.errors import ConfigError
-from onevla.model.config import PRESETS, config_from_dict, config_to_dict, make_config
+from onevla.model.config import (
+    PRESETS,
+    TASK_MANI,
+    TASK_NAVI,
+    TASKS,
+    config_from_dict,
+    config_to_dict,
+    make_config,
+)
 from onevla.sim import contracts as C
 
 
@@ -51,7 +59,7 @@ def test_config_that_does_not_fit_is_a_clear_error(overrides, match):
 
 def test_cameras_are_chosen_per_task_type():
     config = make_config("tiny", mani_cameras=("third_person", "wrist"))
-    assert config.cameras("mani") == ("third_person", "wrist") and config.cameras("navi") == ("ego",)
+    assert config.cameras(TASK_MANI) == ("third_person", "wrist") and config.cameras(TASK_NAVI) == ("ego",)
     with pytest.raises(ConfigError, match="task must be one of navi, mani"):
         config.cameras("vqa")
 
@@ -88,6 +96,11 @@ def test_action_layout_is_the_unified_contract():
     assert layout.delta_dims == tuple(range(C.MANI_POS_SLICE.start, C.MANI_ROT_SLICE.stop))
     assert set(config.mani_cameras) <= set(C.CAMERAS)
     assert set(config.nav_cameras) <= set(C.NAV_CAMERAS)
+
+
+def test_task_types_are_the_sims():
+    """model/ names the task types itself (it never imports sim/); they must be the contract's."""
+    assert (TASK_NAVI, TASK_MANI) == (C.TASK_NAVI, C.TASK_MANI) and set(TASKS) == set(C.TASK_TYPES)
 
 
 def test_presets_are_all_listed_in_one_place():

@@ -8,7 +8,7 @@ import pytest
 
 from onevla.errors import ConfigError
 from onevla.tools.ablate import PLOT_FILE, TABLE_FILE, AblateConfig, ablate, arm_suites, data_suites
-from onevla.train import checkpoint as ckpt
+from onevla.train import checkpoint_layout as layout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
 from train_helpers import write_dataset  # tests/train is not a package: imported from its folder
@@ -42,7 +42,7 @@ def test_an_ablation_writes_its_table_and_plot_and_resumes_where_it_stopped(data
     first = ablate(AblateConfig(arms=("mani",), **small))  # as if killed after the first arm
     assert list(first) == ["mani"] and list(first["mani"]) == ["bridge"]
     mani_weights = (
-        (ckpt.last_checkpoint(tmp_path / "mani" / "train") / "model.safetensors").stat().st_mtime_ns
+        (layout.last_checkpoint(tmp_path / "mani" / "train") / "model.safetensors").stat().st_mtime_ns
     )
 
     trained = []
@@ -55,7 +55,7 @@ def test_an_ablation_writes_its_table_and_plot_and_resumes_where_it_stopped(data
     results = ablate(AblateConfig(**small))
     assert [Path(p).parent.name for p in trained] == ["navi", "both", "single-stage"]  # mani was done
     assert (
-        ckpt.last_checkpoint(tmp_path / "mani" / "train") / "model.safetensors"
+        layout.last_checkpoint(tmp_path / "mani" / "train") / "model.safetensors"
     ).stat().st_mtime_ns == mani_weights
     assert {arm: list(per_suite) for arm, per_suite in results.items()} == {
         "mani": ["bridge"],

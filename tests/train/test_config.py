@@ -1,10 +1,15 @@
-"""TrainConfig refuses what it cannot train on at parse time, naming the field and what is wrong."""
+"""TrainConfig refuses what it cannot train on at parse time, naming the field and what is wrong; the model's
+config is part of it, a flag per OneVLAConfig field over the preset's values."""
+
+import dataclasses
+import re
 
 import pytest
 import tyro
 
 from onevla.errors import ConfigError
-from onevla.train.config import TrainConfig
+from onevla.model.config import config_to_dict, make_config
+from onevla.train.config import TRAIN_PRESETS, TrainConfig, model_overrides
 
 
 @pytest.mark.parametrize("second", ["runs/d", "./runs/d/", "runs/x/../d"])
@@ -32,3 +37,92 @@ def test_duplicate_data_fails_when_the_command_line_is_parsed(tmp_path, capsys):
 def test_distinct_datasets_are_accepted(tmp_path):
     config = TrainConfig(data=(str(tmp_path / "mani"), str(tmp_path / "navi")))
     assert config.data == (str(tmp_path / "mani"), str(tmp_path / "navi"))
+
+
+def _leaves(values: dict, prefix: str = "") -> dict:
+    """Nested config values by dotted name."""
+    flat = {}
+    for key, value in values.items():
+        if isinstance(value, dict):
+            flat.update(_leaves(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
+
+
+def _flag(name: str, value) -> list[str]:
+    """The `onevla train` arguments that set model field `name` (dotted) to `value`."""
+    words = [str(v) for v in value] if isinstance(value, tuple) else [str(value)]
+    return [f"--model.{name.replace('_', '-')}", *words]
+
+
+def test_every_model_field_is_a_flag_of_onevla_train(tmp_path):
+    """Each OneVLAConfig field (nested sections included) is set by `--model.<section>.<field>`: every one
+    given the small preset's value builds the small preset's model exactly, on the tiny preset."""
+    small = config_to_dict(make_config("small"))
+    del small["preset"]  # the run's --preset names it
+    args = [word for name, value in _leaves(small).items() for word in _flag(name, value)]
+    config = tyro.cli(TrainConfig, args=["--out", str(tmp_path / "run"), *args])
+    assert config.preset == "tiny"
+    assert config.model_config() == dataclasses.replace(make_config("small"), preset="tiny")
+
+
+def test_unset_model_fields_take_the_presets_values(tmp_path):
+    args = ["--preset", "small", "--model.head.horizon", "8", "--model.loss.noise-draws", "2"]
+    config = tyro.cli(TrainConfig, args=["--out", str(tmp_path / "run"), *args])
+    model = config.model_config()
+    assert model.head.horizon == 8 and model.loss.noise_draws == 2  # set
+    assert model.backbone == make_config("small").backbone and model.head.hidden_size == 256  # the preset's
+    recipe = TRAIN_PRESETS["small"]["model"]["loss"]
+    assert model.loss.lambda_keypoints == recipe["lambda_keypoints"]  # the training recipe's
+    resolved = config.resolved()  # every field filled
+    assert resolved.model.head.horizon == 8 and resolved.model.backbone.hidden_size == 512
+    assert resolved.model_config() == model
+
+
+def test_onevla_train_builds_qwens_vit_on_the_tiny_preset_when_asked(monkeypatch, tmp_path):
+    """`--model.vision.tower qwen_vit` (its 28 px cells want 56 px history frames) on `onevla train`'s command
+    line gives a model whose vision tower is Qwen's ViT; built, not trained."""
+    from onevla.model.modeling import OneVLA
+    from onevla.tools.cli import main
+    from onevla.train import trainer
+
+    parsed = []
+    monkeypatch.setattr(trainer, "train_main", parsed.append)  # the verb's run: keep the config, no training
+    main(["train", "--preset", "tiny", "--data", str(tmp_path / "d"), "--out", str(tmp_path / "run"),
+          "--model.vision.tower", "qwen_vit", "--model.vision.history-image-size", "56"])  # fmt: skip
+    (config,) = parsed
+    model = OneVLA(config.model_config())
+    assert model.config.vision.tower == "qwen_vit" and model.cnn is None
+    assert type(model.vlm.model.visual).__name__ == "Qwen2_5_VisionTransformerPretrainedModel"
+    assert model.config.head == make_config("tiny").head  # the rest is the tiny preset's
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--model.vision.tower", "resnet"], r"vision\.tower must be one of cnn, qwen_vit; got 'resnet'"),
+        (["--model.vision.tower", "qwen_vit"], r"vision\.history_image_size must be a positive multiple"),
+        (["--model.head.horizon", "0"], r"horizon = 0 is invalid; it must be in 1\.\.16"),
+        (["--model.loss.state-dropout", "1.5"], r"loss\.state_dropout must be a probability in \[0, 1\)"),
+        (["--model.vision.towr", "cnn"], r"--model\.vision\.tower"),  # unknown: tyro names the flag it knows
+        (["--model.vision.image-size", "big"], r"--model\.vision\.image-size"),
+        (["--preset", "paper"], r"give backbone\.path"),
+        (["--extend-steps", "0"], r"extend_steps must be positive"),
+        (["--extend-steps", "-2"], r"extend_steps must be positive"),
+    ],
+)
+def test_invalid_model_or_extension_values_fail_when_parsed_naming_the_field(args, match, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        tyro.cli(TrainConfig, args=["--out", str(tmp_path / "run"), *args])
+    assert exc.value.code == 2
+    assert re.search(match, " ".join(capsys.readouterr().err.replace("│", " ").split()))
+
+
+def test_model_overrides_name_an_unknown_field_and_the_valid_ones(tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown model\.vision fields \['towr'\]; valid: tower, image_"):
+        model_overrides(vision={"towr": "cnn"})
+    with pytest.raises(ConfigError, match=r"model\.vision must be an object of fields"):
+        model_overrides(vision="qwen_vit")
+    with pytest.raises(ConfigError, match=r"vision\.image_size must be an int; got '32' \(str\)"):
+        TrainConfig(out=str(tmp_path / "run"), model=model_overrides(vision={"image_size": "32"}))

@@ -16,7 +16,8 @@ from onevla.model.processor import OneVLAProcessor, history_indices
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.reader import DatasetReader
-from onevla.train.data import KINDS, Mix, OrderState, TrainData, draw_kinds, global_batch, shard
+from onevla.train.data import TrainData
+from onevla.train.order import KINDS, Mix, OrderState, draw_kinds, global_batch, shard
 
 MANI_LENGTHS = (5, 7, 4, 6, 5, 4, 6, 5)
 NAVI_LENGTHS = (12, 3, 9, 6)  # 12 frames: the last ones have the full 8 history frames
@@ -325,7 +326,7 @@ def test_each_dataset_is_checked_against_the_cameras_of_its_task_type(roots):
     assert TrainData(list(roots), tiny_config()).task_types == ["mani", "navi"]  # third_person+wrist; ego
     wrong = tiny_config(nav_cameras=(C.CAM_THIRD_PERSON,))
     with pytest.raises(DataError, match=r"navi samples use \['third_person'\] \(nav_cameras\), the dataset "
-                       r"has \['ego'\]: train with --nav-cameras"):  # fmt: skip
+                       r"has \['ego'\]: train with --model\.nav-cameras"):  # fmt: skip
         TrainData([roots[1]], wrong)
     TrainData([roots[0]], wrong)  # the manipulation dataset is not held to the navigation cameras
 
@@ -370,7 +371,7 @@ def test_bad_split_or_kind_names_list_the_valid_ones(data):
 
 def test_a_ranks_share_of_the_batch_is_built_alone_and_equals_its_slice(tmp_path):
     """Each rank builds only its positions of the global batch; the order state advances the same."""
-    from onevla.train.data import shard_range
+    from onevla.train.order import shard_range
 
     roots = [tmp_path / "mani"]
     write_dataset(roots[0], [5, 6, 4, 7], "mani", seed=0)

@@ -15,7 +15,9 @@ from onevla.errors import ConfigError
 from onevla.images import resize_square
 from onevla.sim import contracts as C
 from onevla.train.config import TrainConfig
-from onevla.train.data import FRAME_CACHE_BYTES, FRAME_CACHE_MB, KINDS, SPLITS, FrameCache, TrainData
+from onevla.train.data import TrainData
+from onevla.train.frames import FRAME_CACHE_BYTES, FRAME_CACHE_MB, FrameCache
+from onevla.train.order import KINDS, SPLITS
 from onevla.train.trainer import _check_resume
 
 MANI_LENGTHS = (5, 7, 4, 6)

@@ -11,15 +11,16 @@ from safetensors.torch import load_file
 from train_helpers import train_config
 
 from onevla.errors import ConfigError
-from onevla.train import checkpoint as ckpt
+from onevla.model.config import config_to_dict
+from onevla.train import checkpoint_layout as layout
 from onevla.train.config import stages
-from onevla.train.trainer import METRICS_FILE, train
+from onevla.train.trainer import CONFIG_FILE, METRICS_FILE, train
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _params(run: Path, step: int) -> dict[str, torch.Tensor]:
-    return load_file(run / ckpt.CHECKPOINTS / ckpt.step_dir_name(step) / "model.safetensors")
+    return load_file(run / layout.CHECKPOINTS / layout.step_dir_name(step) / "model.safetensors")
 
 
 def _train_rows(run: Path) -> list[dict]:
@@ -38,14 +39,14 @@ def test_killed_and_resumed_run_equals_a_straight_run(datasets, tmp_path):
     train(straight)
     broken = train_config(datasets, tmp_path / "broken")
     train(broken, until_step=3)  # killed after step 3: the last checkpoint is step 2
-    assert ckpt.last_checkpoint(tmp_path / "broken").name == ckpt.step_dir_name(2)
+    assert layout.last_checkpoint(tmp_path / "broken").name == layout.step_dir_name(2)
     train(dataclasses.replace(broken, resume=True))
     _assert_same_params(_params(tmp_path / "straight", 4), _params(tmp_path / "broken", 4))
     a, b = _train_rows(tmp_path / "straight"), _train_rows(tmp_path / "broken")
     assert [r["step"] for r in b] == [1, 2, 3, 4]  # step 3 logged before the kill was replaced, not doubled
     assert [r["loss"] for r in a] == [r["loss"] for r in b]
-    ema_a = load_file(tmp_path / "straight" / ckpt.CHECKPOINTS / ckpt.step_dir_name(4) / ckpt.EMA_FILE)
-    ema_b = load_file(tmp_path / "broken" / ckpt.CHECKPOINTS / ckpt.step_dir_name(4) / ckpt.EMA_FILE)
+    ema_a = load_file(tmp_path / "straight" / layout.CHECKPOINTS / layout.step_dir_name(4) / layout.EMA_FILE)
+    ema_b = load_file(tmp_path / "broken" / layout.CHECKPOINTS / layout.step_dir_name(4) / layout.EMA_FILE)
     _assert_same_params(ema_a, ema_b)
 
 
@@ -75,11 +76,11 @@ def test_crash_during_save_leaves_the_previous_checkpoint_usable(datasets, tmp_p
         train(config)
     monkeypatch.setattr(torch, "save", real_save)
     run = tmp_path / "run"
-    assert ckpt.last_checkpoint(run).name == ckpt.step_dir_name(2)
-    assert list((run / ckpt.CHECKPOINTS).glob(ckpt.TMP_PREFIX + "*"))  # the partial one is there...
+    assert layout.last_checkpoint(run).name == layout.step_dir_name(2)
+    assert list((run / layout.CHECKPOINTS).glob(layout.TMP_PREFIX + "*"))  # the partial one is there...
     train(dataclasses.replace(config, resume=True))  # ...and ignored, then removed
-    assert ckpt.last_checkpoint(run).name == ckpt.step_dir_name(4)
-    assert not list((run / ckpt.CHECKPOINTS).glob(ckpt.TMP_PREFIX + "*"))
+    assert layout.last_checkpoint(run).name == layout.step_dir_name(4)
+    assert not list((run / layout.CHECKPOINTS).glob(layout.TMP_PREFIX + "*"))
 
 
 def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
@@ -98,8 +99,8 @@ def test_stages_switch_mixes_and_losses_at_their_steps(datasets, tmp_path):
     assert not seen("loss/text", 0) and not seen("loss/text", 1) and seen("loss/text", 2)  # CoT in stage 3
     assert all(seen("loss/vlm", i) for i in range(3)) and seen("loss/action/mani", 0)  # VQA throughout
     # every checkpoint records what it learned from, so eval can warn when it is asked for another task
-    state = json.loads((ckpt.last_checkpoint(tmp_path / "run") / ckpt.TRAIN_STATE).read_text())
-    assert state[ckpt.TRAINED] == {
+    state = json.loads((layout.last_checkpoint(tmp_path / "run") / layout.TRAIN_STATE).read_text())
+    assert state[layout.TRAINED] == {
         "tasks": ["mani", "navi"],
         "datasets": [{"task_type": "mani", "suites": ["bridge"], "image_size": [28]},
                      {"task_type": "navi", "suites": ["r2r"], "image_size": [28]}],
@@ -168,13 +169,21 @@ def test_learning_rate_groups_hold_the_configured_rates(tower):
         assert decays == {group["weight_decay"] > 0}  # biases and norms take no weight decay
 
 
-def test_resume_without_a_checkpoint_or_with_another_batch_size_is_refused(datasets, tmp_path):
+def test_resume_without_a_checkpoint_or_with_another_batch_size_or_model_is_refused(datasets, tmp_path):
     with pytest.raises(ConfigError, match="no complete checkpoint"):
         train(train_config(datasets, tmp_path / "empty", resume=True))
     config = train_config(datasets, tmp_path / "run", steps=2)
     train(config)
     with pytest.raises(ConfigError, match="batch_size 4 -> 8"):
         train(dataclasses.replace(config, batch_size=8, resume=True))
+    # the resolved model config is part of the run's: saved whole, and any field of it is checked on resume
+    model = config_to_dict(config.model_config())
+    del model["preset"]
+    assert json.loads((tmp_path / "run" / CONFIG_FILE).read_text())["model"] == json.loads(json.dumps(model))
+    assert model["loss"]["noise_draws"] == 4 and model["vision"]["image_size"] == 32  # recipe's, and set
+    horizon = dataclasses.replace(config.model, head=dataclasses.replace(config.model.head, horizon=4))
+    with pytest.raises(ConfigError, match=r"with a different config: model\.head\.horizon 5 -> 4;"):
+        train(dataclasses.replace(config, model=horizon, resume=True))
     with pytest.raises(ConfigError, match="already holds a run"):
         train(config)
 
@@ -182,8 +191,8 @@ def test_resume_without_a_checkpoint_or_with_another_batch_size_is_refused(datas
 def test_checkpoint_state_loads_without_unpickling(datasets, tmp_path):
     config = train_config(datasets, tmp_path / "run", steps=2)
     train(config)
-    last = ckpt.last_checkpoint(tmp_path / "run")
-    state = torch.load(last / ckpt.TRAINER_STATE, weights_only=True)  # raises on any pickled object
+    last = layout.last_checkpoint(tmp_path / "run")
+    state = torch.load(last / layout.TRAINER_STATE, weights_only=True)  # raises on any pickled object
     assert {"optimizer", "scheduler"} <= set(state)
 
 
@@ -193,7 +202,8 @@ def test_checkpoint_state_loads_without_unpickling(datasets, tmp_path):
         (["--preset", "huge"], "tiny, small, paper"),
         (["--tasks", "all"], "both, navi, mani"),
         (["--steps", "-3"], "steps must be positive"),
-        (["--preset", "paper"], "backbone-path"),
+        (["--preset", "paper"], "give backbone.path"),
+        (["--model.vision.tower", "resnet"], "vision.tower must be one of cnn, qwen_vit"),
     ],
 )
 def test_invalid_train_configs_fail_at_parse_time_listing_valid_choices(args, match, capsys):
@@ -213,10 +223,10 @@ def test_two_gloo_processes_keep_identical_parameters_equal_to_one_process(datas
     train(one)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
            "-m", "onevla.tools.cli", "train", "--preset", "tiny", "--data", *datasets, "--out",
-           str(tmp_path / "two"), "--steps", "2", "--batch-size", "4", "--image-size", "32", "--mani-cameras",
-           "third_person", "wrist", "--save-every", "1", "--val-every", "0", "--log-every", "1",
-           "--val-episodes", "0.25", "--warmup-steps", "1", "--no-progress", "--no-tensorboard",
-           "--threads", "1"]  # fmt: skip
+           str(tmp_path / "two"), "--steps", "2", "--batch-size", "4", "--model.vision.image-size", "32",
+           "--model.mani-cameras", "third_person", "wrist", "--save-every", "1", "--val-every", "0",
+           "--log-every", "1", "--val-episodes", "0.25", "--warmup-steps", "1", "--no-progress",
+           "--no-tensorboard", "--threads", "1"]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -237,10 +247,9 @@ def _val_model(datasets):
     from onevla.model.modeling import OneVLA
     from onevla.model.processor import OneVLAProcessor
     from onevla.train.data import TrainData
-    from onevla.train.trainer import model_config
 
     config = train_config(datasets, "unused").resolved()
-    mconfig = model_config(config)
+    mconfig = config.model_config()
     data = TrainData(list(config.data), mconfig, config.val_episodes, config.seed)
     torch.manual_seed(0)
     model = OneVLA(mconfig, OneVLAProcessor(mconfig, data.normalizer()))
@@ -288,9 +297,7 @@ def test_validation_actions_see_the_prompt_without_the_chain_of_thought(datasets
 
 
 def test_state_dropout_reaches_the_models_loss_and_is_checked_there(datasets):
-    from onevla.train.trainer import model_config
-
-    config = train_config(datasets, "unused", state_dropout=0.25).resolved()
-    assert model_config(config).loss.state_dropout == 0.25
-    with pytest.raises(ConfigError, match="state_dropout"):
-        model_config(train_config(datasets, "unused", state_dropout=-0.1).resolved())
+    config = train_config(datasets, "unused", model={"loss": {"state_dropout": 0.25}}).resolved()
+    assert config.model_config().loss.state_dropout == 0.25
+    with pytest.raises(ConfigError, match=r"loss\.state_dropout must be a probability"):
+        train_config(datasets, "unused", model={"loss": {"state_dropout": -0.1}})

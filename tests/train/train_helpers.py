@@ -53,17 +53,18 @@ def write_dataset(
     return written
 
 
-def train_config(datasets, out, **overrides):
-    """A 4-step tiny training run on `datasets` into `out` (checkpoints every 2 steps, one thread, no
-    validation or TensorBoard): the trainer tests' baseline, with `overrides`."""
-    from onevla.train.config import TrainConfig
+def train_config(datasets, out, model: dict | None = None, **overrides):
+    """A 4-step tiny training run on `datasets` into `out` (32 px images of both tiny-dataset cameras,
+    checkpoints every 2 steps, one thread, no validation or TensorBoard): the trainer tests' baseline, with
+    `overrides` and the model fields `model` (nested as make_config takes them, each section whole)."""
+    from onevla.train.config import TrainConfig, model_overrides
 
     base = dict(
-        preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, image_size=32,
-        mani_cameras=("third_person", "wrist"), save_every=2, val_every=0, log_every=1, val_episodes=0.25,
-        warmup_steps=1, progress=False, tensorboard=False, threads=1,
+        preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, save_every=2, val_every=0,
+        log_every=1, val_episodes=0.25, warmup_steps=1, progress=False, tensorboard=False, threads=1,
     )  # fmt: skip
-    return TrainConfig(**{**base, **overrides})
+    fields = {"vision": {"image_size": 32}, "mani_cameras": ("third_person", "wrist"), **(model or {})}
+    return TrainConfig(**{**base, **overrides}, model=model_overrides(**fields))
 
 
 def assert_same_samples(a: list, b: list) -> None:
