@@ -16,6 +16,8 @@ from onevla.errors import OneVLAError
 
 DEBUG_FLAG = "--debug"  # anywhere on the line, or ONEVLA_DEBUG=1: a project error shows its traceback too
 DEBUG_VARIABLE = "ONEVLA_DEBUG"
+# What `pip install onevla-sim` leaves out (the `model` extra): a verb that needs it says how to add it.
+MODEL_EXTRA = ("torch", "torchvision", "transformers", "tokenizers", "safetensors", "tensorboard")
 
 # Verb -> (module, config class, function). The modules that hold the config classes import no torch, so
 # `onevla --help` and a verb's --help stay quick; a verb's function (which may need torch) is imported only
@@ -63,9 +65,17 @@ def main(argv: list[str] | None = None) -> None:
         description=f"OneVLA-Sim. {DEBUG_FLAG} (or {DEBUG_VARIABLE}=1) shows the traceback of an error.",
     )
     verb = next(verb for verb, cls in classes.items() if isinstance(config, cls))
-    run = _attribute(*VERBS[verb][2].split(":"))
     try:
-        run(config)
+        _attribute(*VERBS[verb][2].split(":"))(config)
+    except ModuleNotFoundError as exc:
+        if exc.name is None or exc.name.split(".")[0] not in MODEL_EXTRA:
+            raise
+        if debug:
+            traceback.print_exc()
+        print(f"onevla {verb}: error: {exc.name} is not installed; the model's libraries (torch, "
+              f"torchvision, transformers) come with the model extra: pip install -e '.[model]' (or `make "
+              f"test`, which installs everything)", file=sys.stderr, flush=True)  # fmt: skip
+        raise SystemExit(2) from None
     except OneVLAError as exc:
         if debug:
             traceback.print_exc()
