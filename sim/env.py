@@ -15,9 +15,12 @@ import numpy as np
 from onevla.sim import contracts as C
 from onevla.sim.gl import shadowless_renderer
 
+TASK_LETTERS = "".join(C.TASK_TYPES)  # the task field's charset
+
 
 class SimEnv(gym.Env):
-    """A OneVLA env: the 11-dim unified action, the observation of `contracts.OBS_KEYS`.
+    """A OneVLA env: the 11-dim unified action, the observation of `contracts.OBS_KEYS` (both spaces made
+    here from the config).
 
     A subclass sets the class attributes, builds `config` (a frozen dataclass with at least `image_size`,
     `cameras` and `render_mode`), `model` and `data`, sets `layout` (with its `instruction`) and
@@ -38,6 +41,20 @@ class SimEnv(gym.Env):
         self._renderer: mujoco.Renderer | None = None
         self.layout = None
         self.episode_seed = None
+        size = self.config.image_size
+        self.action_space = gym.spaces.Box(C.ACTION_LOW, C.ACTION_HIGH, dtype=np.float32)
+        self.observation_space = gym.spaces.Dict(
+            {
+                C.OBS_IMAGES: gym.spaces.Dict(
+                    {cam: gym.spaces.Box(0, 255, (size, size, 3), np.uint8) for cam in self.config.cameras}
+                ),
+                C.OBS_INSTRUCTION: gym.spaces.Text(C.MAX_INSTRUCTION_LEN, charset=C.INSTRUCTION_CHARSET),
+                C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
+                C.OBS_TASK: gym.spaces.Text(
+                    4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))
+                ),
+            }
+        )
 
     def state(self) -> np.ndarray:
         """The state vector laid out in `contracts` (float32, (STATE_DIM,), zeros where a task has none)."""

@@ -131,6 +131,18 @@ def _set_fields(overrides) -> dict:
     return values
 
 
+def dotted(values: dict, prefix: str = "") -> dict:
+    """Nested config values by dotted name: {"model.vision.tower": "cnn", ...} (how a resume names what
+    changed, and the `--model.*` flags' spelling)."""
+    flat = {}
+    for key, value in values.items():
+        if isinstance(value, dict):
+            flat.update(dotted(value, f"{prefix}{key}."))
+        else:
+            flat[prefix + key] = value
+    return flat
+
+
 def _merged(base: dict, top: dict) -> dict:
     """Nested config values `top` over `base`, section by section (as make_config merges a preset)."""
     merged = dict(base)

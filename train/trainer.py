@@ -39,7 +39,7 @@ from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.train import checkpoint as ckpt
 from onevla.train import checkpoint_layout as layout
-from onevla.train.config import TrainConfig, stage_at, stages, tasks_held
+from onevla.train.config import TrainConfig, dotted, stage_at, stages, tasks_held
 from onevla.train.data import RECORDED_SETTINGS, TrainData
 from onevla.train.optim import EMA, GROUPS, make_optimizer, warmup_cosine
 from onevla.train.order import KINDS, OrderState, draw_kinds, global_batch, shard, shard_range
@@ -134,17 +134,6 @@ def _data_difference(saved: list[str], now: list[str], saved_prints: list[str] |
     return None
 
 
-def _flat(values: dict, prefix: str = "") -> dict:
-    """Nested config values by dotted name: {"model.vision.tower": "cnn", ...}."""
-    flat = {}
-    for key, value in values.items():
-        if isinstance(value, dict):
-            flat.update(_flat(value, f"{prefix}{key}."))
-        else:
-            flat[prefix + key] = value
-    return flat
-
-
 def _checkpoint_model(last: Path) -> dict:
     """The model config of checkpoint `last` (its config.json) as `TrainConfig.model` holds it: for a run
     saved before the model's config was part of the run's, whose train_config.json lacks `model`."""
@@ -164,7 +153,7 @@ def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, finge
     saved = dict(state["config"])
     if "model" not in saved and checkpoint is not None:
         saved["model"] = _checkpoint_model(checkpoint)
-    before, now = _flat(saved), _flat(dataclasses.asdict(config))
+    before, now = dotted(saved), dotted(dataclasses.asdict(config))
     ignored = RESUMABLE_CHANGES | PATH_FIELDS
     diffs = [f"{k} {before.get(k)!r} -> {now[k]!r}" for k in now
              if k not in ignored and json.dumps(now[k]) != json.dumps(before.get(k))]  # fmt: skip

@@ -12,7 +12,6 @@ the grasp test and the reference points of the success rule.
 from dataclasses import asdict, dataclass, field
 from typing import ClassVar
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 
@@ -126,21 +125,6 @@ class BridgeEnv(SimEnv):
             "light_diffuse": self.model.light_diffuse.copy(),
         }
         self._track = _EpisodeTrack(ended=C.EPISODE_NOT_STARTED)
-
-        size = self.config.image_size
-        self.action_space = gym.spaces.Box(C.ACTION_LOW, C.ACTION_HIGH, dtype=np.float32)
-        self.observation_space = gym.spaces.Dict(
-            {
-                C.OBS_IMAGES: gym.spaces.Dict(
-                    {cam: gym.spaces.Box(0, 255, (size, size, 3), np.uint8) for cam in self.config.cameras}
-                ),
-                C.OBS_INSTRUCTION: gym.spaces.Text(C.MAX_INSTRUCTION_LEN, charset=C.INSTRUCTION_CHARSET),
-                C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
-                C.OBS_TASK: gym.spaces.Text(
-                    4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))
-                ),
-            }
-        )
 
     # --- construction helpers ---------------------------------------------------------------------------
     def _index_model(self) -> None:

@@ -22,7 +22,6 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import ClassVar
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 
@@ -164,20 +163,6 @@ class NavEnv(SimEnv):
         # before the first reset; every house's model has the same state layout (the base is the only body
         # that moves).
         self._set_world(load_world(self.config.split, 0))
-        size = self.config.image_size
-        self.action_space = gym.spaces.Box(C.ACTION_LOW, C.ACTION_HIGH, dtype=np.float32)
-        self.observation_space = gym.spaces.Dict(
-            {
-                C.OBS_IMAGES: gym.spaces.Dict(
-                    {cam: gym.spaces.Box(0, 255, (size, size, 3), np.uint8) for cam in self.config.cameras}
-                ),
-                C.OBS_INSTRUCTION: gym.spaces.Text(C.MAX_INSTRUCTION_LEN, charset=C.INSTRUCTION_CHARSET),
-                C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
-                C.OBS_TASK: gym.spaces.Text(
-                    4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))
-                ),
-            }
-        )
 
     # --- gymnasium API ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -9,7 +9,7 @@ import tyro
 
 from onevla.errors import ConfigError
 from onevla.model.config import config_to_dict, make_config
-from onevla.train.config import TRAIN_PRESETS, TrainConfig, model_overrides
+from onevla.train.config import TRAIN_PRESETS, TrainConfig, dotted, model_overrides
 
 
 @pytest.mark.parametrize("second", ["runs/d", "./runs/d/", "runs/x/../d"])
@@ -39,17 +39,6 @@ def test_distinct_datasets_are_accepted(tmp_path):
     assert config.data == (str(tmp_path / "mani"), str(tmp_path / "navi"))
 
 
-def _leaves(values: dict, prefix: str = "") -> dict:
-    """Nested config values by dotted name."""
-    flat = {}
-    for key, value in values.items():
-        if isinstance(value, dict):
-            flat.update(_leaves(value, f"{prefix}{key}."))
-        else:
-            flat[prefix + key] = value
-    return flat
-
-
 def _flag(name: str, value) -> list[str]:
     """The `onevla train` arguments that set model field `name` (dotted) to `value`."""
     words = [str(v) for v in value] if isinstance(value, tuple) else [str(value)]
@@ -61,7 +50,7 @@ def test_every_model_field_is_a_flag_of_onevla_train(tmp_path):
     given the small preset's value builds the small preset's model exactly, on the tiny preset."""
     small = config_to_dict(make_config("small"))
     del small["preset"]  # the run's --preset names it
-    args = [word for name, value in _leaves(small).items() for word in _flag(name, value)]
+    args = [word for name, value in dotted(small).items() for word in _flag(name, value)]
     config = tyro.cli(TrainConfig, args=["--out", str(tmp_path / "run"), *args])
     assert config.preset == "tiny"
     assert config.model_config() == dataclasses.replace(make_config("small"), preset="tiny")
