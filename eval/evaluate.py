@@ -158,12 +158,13 @@ def _check_same_settings(path: Path, config: EvalConfig) -> None:
     previous = json.loads(path.read_text())
     if "protocol" not in previous:  # written before protocols existed: run as the suite's default is now
         previous["protocol"] = get_suite(previous.get("suite", config.suite)).protocols[0]
-    for name in EPISODE_FIELDS:
-        if name in previous and previous[name] != getattr(config, name):
-            raise ConfigError(
-                f"{path.parent} holds episodes run with {name}={previous.get(name)!r}, not "
-                f"{getattr(config, name)!r}; use another --out, or the same {name} to resume"
-            )
+    changed = outdir.changed_fields(previous, {name: getattr(config, name) for name in EPISODE_FIELDS})
+    if changed:
+        name, (before, now) = next(iter(changed.items()))
+        raise ConfigError(
+            f"{path.parent} holds episodes run with {name}={before!r}, not {now!r}; use another --out, or "
+            f"the same {name} to resume"
+        )
     by_task = previous.get("max_steps_by_task")
     for env_id, cap in config.max_steps_by_task().items():
         # A config.json written before max_steps_by_task held one cap for every task.
@@ -235,7 +236,7 @@ def _evaluate(config: EvalConfig, out: Path) -> dict:
     identities = {name: policy_identity(p) for name, p in policies.items()}
     log = EpisodeLog(out / "episodes.jsonl")
     _check_same_policies(log, identities, out)
-    (out / "config.json").write_text(json.dumps(config.record(), indent=2) + "\n")
+    outdir.write_atomic(out / "config.json", json.dumps(config.record(), indent=2) + "\n")
     for stale in ("summary.json", "table.md"):  # rewritten at the end; a failed run leaves none
         (out / stale).unlink(missing_ok=True)
     done = log.finished()

@@ -16,10 +16,10 @@ workspace centre, nothing moved yet):
 
 import json
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
+from onevla import outdir
 from onevla.errors import ConfigError
 
 
@@ -91,7 +91,9 @@ def probe(config: ProbeConfig) -> dict:
             row["keypoint_rms_px"] = dict(zip(names, np.round(rms, 2).tolist(), strict=True))
         out[env_id] = row
     if config.json:
-        Path(config.json).write_text(json.dumps({"config": asdict(config), "tasks": out}, indent=1) + "\n")
+        outdir.write_atomic(
+            config.json, json.dumps({"config": asdict(config), "tasks": out}, indent=1) + "\n"
+        )
     return out
 
 

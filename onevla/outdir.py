@@ -1,4 +1,5 @@
-"""Output directories of the verbs: what kind each is, one writer at a time, and atomic writes.
+"""Output directories of the verbs: what kind each is, one writer at a time, atomic writes, and what a rerun
+changed of the settings the directory was made with.
 
 `onevla generate` writes a dataset, `onevla eval` an eval directory, `onevla train` a run. Each refuses an
 `--out` that is a file or a directory of another kind (a dataset recorded into an eval directory would mix
@@ -8,10 +9,11 @@ evals into one directory once counted every episode twice).
 
 import contextlib
 import fcntl
+import json
 import os
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from onevla.errors import ConfigError
@@ -81,3 +83,18 @@ def write_atomic(path: str | Path, content: str | Callable[[Path], None]) -> Pat
         raise
     os.replace(tmp, path)
     return path
+
+
+def changed_fields(
+    previous: dict, current: dict, fields: Iterable[str] | None = None, lacking_changed: bool = False
+) -> dict[str, tuple]:
+    """What a rerun into an output directory changes of the settings its earlier run recorded (its resolved
+    config): {field: (before, now)} for each field of `current` (those in `fields` when given) whose value
+    differs from `previous`'s, compared as JSON (a tuple equals the list it was saved as). A field `previous`
+    lacks (a setting added since) counts as unchanged, at its default then, unless `lacking_changed`."""
+    names = current if fields is None else fields
+    return {
+        k: (previous.get(k), current[k])
+        for k in names
+        if (k in previous or lacking_changed) and json.dumps(previous.get(k)) != json.dumps(current[k])
+    }

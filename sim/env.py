@@ -15,7 +15,7 @@ import numpy as np
 from onevla.sim import contracts as C
 from onevla.sim.gl import shadowless_renderer
 
-TASK_LETTERS = "".join(C.TASK_TYPES)  # the task field's charset
+TASK_LETTERS = "".join(sorted(set("".join(C.TASK_TYPES))))  # the charset of the observation's `task`
 
 
 class SimEnv(gym.Env):
@@ -50,9 +50,7 @@ class SimEnv(gym.Env):
                 ),
                 C.OBS_INSTRUCTION: gym.spaces.Text(C.MAX_INSTRUCTION_LEN, charset=C.INSTRUCTION_CHARSET),
                 C.OBS_STATE: gym.spaces.Box(-np.inf, np.inf, (C.STATE_DIM,), np.float32),
-                C.OBS_TASK: gym.spaces.Text(
-                    4, min_length=4, charset="".join(sorted(set("".join(C.TASK_TYPES))))
-                ),
+                C.OBS_TASK: gym.spaces.Text(4, min_length=4, charset=TASK_LETTERS),
             }
         )
 

@@ -80,3 +80,14 @@ def test_write_atomic_replaces_the_file_whole_and_a_failed_write_keeps_the_old_o
     assert path.read_text() == "old\n" and sorted(p.name for p in path.parent.iterdir()) == ["summary.json"]
     outdir.write_atomic(path, lambda tmp: tmp.write_bytes(b"new\n"))
     assert path.read_text() == "new\n"
+
+
+def test_changed_fields_compares_as_saved_and_treats_a_setting_added_since_as_unchanged():
+    previous = {"split": "benchmark", "cameras": ["wrist"], "image_size": 112}
+    now = {"split": "train", "cameras": ("wrist",), "image_size": 112, "protocol": "simpler"}
+    assert outdir.changed_fields(previous, now) == {"split": ("benchmark", "train")}
+    assert outdir.changed_fields(previous, now, fields=["image_size", "cameras"]) == {}
+    assert outdir.changed_fields(previous, now, lacking_changed=True) == {
+        "split": ("benchmark", "train"),
+        "protocol": (None, "simpler"),
+    }

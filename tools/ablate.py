@@ -121,10 +121,10 @@ def ablate(config: AblateConfig) -> dict:
                                     out=str(out / arm / f"eval-{suite}"))  # fmt: skip
             results[arm][suite] = suite_rates(evaluate(evaluation))
     table = ablation_table(results, config)
-    (out / TABLE_FILE).write_text(table)
+    outdir.write_atomic(out / TABLE_FILE, table)
     plot_ablation(results, out / PLOT_FILE)
-    (out / "ablation.json").write_text(json.dumps({"config": dataclasses.asdict(config), "results": results},
-                                                  indent=1) + "\n")  # fmt: skip
+    record = {"config": dataclasses.asdict(config), "results": results}
+    outdir.write_atomic(out / "ablation.json", json.dumps(record, indent=1) + "\n")
     print("\n" + table)
     return results
 

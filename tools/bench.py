@@ -42,10 +42,10 @@ import os
 import statistics
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
+from onevla import outdir
 from onevla.errors import ConfigError
 from onevla.sim.bridge.tasks import get_task
 
@@ -483,7 +483,5 @@ def bench_main(config: BenchConfig) -> None:
     )
     print(format_table(result))
     if config.json is not None:
-        path = Path(config.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=2) + "\n")
+        path = outdir.write_atomic(config.json, json.dumps(result, indent=2) + "\n")
         print(f"wrote {path}")

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from onevla import outdir
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
 from onevla.train.config import BOTH_TASKS
@@ -131,7 +132,7 @@ def demo(config: DemoConfig) -> dict[str, dict]:
         tables.append(str(evaluated / "table.md"))
     times["eval_s"] = sum(v for k, v in times.items() if k.startswith("eval_") and k != "eval_s")
     record = {"config": dataclasses.asdict(config), **{k: round(v, 1) for k, v in times.items()}}
-    (out / "demo.json").write_text(json.dumps(record, indent=1) + "\n")
+    outdir.write_atomic(out / "demo.json", json.dumps(record, indent=1) + "\n")
     print(f"\ndemo phases: record {times['generate_s'] / 60:.1f} min, train {times['train_s'] / 60:.1f} min, "
           f"evaluate {times['eval_s'] / 60:.1f} min; tables in {', '.join(tables)}")  # fmt: skip
     return summaries

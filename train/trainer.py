@@ -155,8 +155,8 @@ def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, finge
         saved["model"] = _checkpoint_model(checkpoint)
     before, now = dotted(saved), dotted(dataclasses.asdict(config))
     ignored = RESUMABLE_CHANGES | PATH_FIELDS
-    diffs = [f"{k} {before.get(k)!r} -> {now[k]!r}" for k in now
-             if k not in ignored and json.dumps(now[k]) != json.dumps(before.get(k))]  # fmt: skip
+    changed = outdir.changed_fields(before, now, [k for k in now if k not in ignored], lacking_changed=True)
+    diffs = [f"{k} {was!r} -> {new!r}" for k, (was, new) in changed.items()]
     for k in BACKBONE_PATHS:
         if Path(before.get(k) or ".").resolve() != Path(now[k] or ".").resolve():
             diffs.append(f"{k} {before.get(k)!r} -> {now[k]!r}")
@@ -305,8 +305,8 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
     log = _Log(run, config, start) if dist.main else None
     if dist.main:
         ckpt.remove_partial(run)
-        (run / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=1))
-        (run / DATA_FILE).write_text(json.dumps(described, indent=1))
+        outdir.write_atomic(run / CONFIG_FILE, json.dumps(dataclasses.asdict(config), indent=1))
+        outdir.write_atomic(run / DATA_FILE, json.dumps(described, indent=1))
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" and config.bf16
                 else nullcontext())  # fmt: skip
     total = config.total_steps  # `steps`, and past them when a finished run is extended

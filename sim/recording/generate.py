@@ -282,11 +282,10 @@ def _check_same_recording(previous: dict | None, config: GenerateConfig, sidecar
     """A rerun into a dataset must record the way its episodes were recorded, or the dataset would mix."""
     if previous is None:
         return
-    current = json.loads(json.dumps(dataclasses.asdict(config)))
-    # A field the previous run did not have (added since) was at its default then.
-    differ = [k for k in current if k not in _RUN_FIELDS and k in previous and previous[k] != current[k]]
+    current = dataclasses.asdict(config)
+    differ = outdir.changed_fields(previous, current, [k for k in current if k not in _RUN_FIELDS])
     if differ:
-        was = ", ".join(f"{k}={previous.get(k)!r}" for k in differ)
+        was = ", ".join(f"{k}={before!r}" for k, (before, _) in differ.items())
         raise ConfigError(f"{sidecar.parent.parent} was recorded with {was}; rerun with those settings to "
                           "complete it, or write a new dataset with another --out")  # fmt: skip
 

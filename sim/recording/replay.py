@@ -3,7 +3,7 @@
 The episode's EP_SCENE holds `env.layout_dict()`: the env config, the layout and the episode seed. We
 build the env with that config (image size and cameras overridden), `reset(seed=episode_seed)` rebuilds
 what the state vector does not hold (colours, lights, camera pose of that episode), then for each frame
-`mj_setState(FULLPHYSICS)` and render every camera with the env's own `_render`.
+`mj_setState(FULLPHYSICS)` and render every camera with the env's own `render_camera`.
 
 The env runs `mj_forward` after its last physics substep, so what it rendered (and measured) is exactly
 the kinematics of the stored state, and the replay at the recorded resolution reproduces the stored images.
