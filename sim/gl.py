@@ -145,9 +145,10 @@ def preload_triton() -> None:
 
 def shadowless_renderer(model, size: int):
     """A `mujoco.Renderer` of `size` x `size` px with shadows off (on software GL the shadow maps
-    are most of a frame's cost); a renderer that cannot start is a clear RenderError. Every renderer of
-    the project starts here, so Triton is loaded first here (`preload_triton`), before the first GL context.
-    """
+    are most of a frame's cost); a renderer that cannot start is a clear RenderError. The envs' and the
+    viewer's renderers start here, so Triton is loaded first here (`preload_triton`), before their first GL
+    context; code that makes a bare `mujoco.Renderer` in a process that may load the model calls
+    `preload_triton` itself (the bench does)."""
     import mujoco
 
     preload_triton()

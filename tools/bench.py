@@ -228,7 +228,12 @@ def _versions() -> dict:
 def run_bench(config: BenchConfig) -> dict:
     """Measure every metric; the JSON-able result has the metrics, raw per-block timings, config, versions."""
     from onevla.sim.bridge.expert import BridgeExpert
+    from onevla.sim.gl import preload_triton
     from onevla.sim.registry import make
+
+    # The bench renders with bare mujoco.Renderers (the baselines) and later loads the model: Triton first,
+    # before any GL context, as the env's own renderer does (sim/gl.py).
+    preload_triton()
 
     env = make(get_task(config.task).env_id(ROBOT), image_size=config.image_size)
     base = env.unwrapped
