@@ -50,10 +50,10 @@ def test_every_cited_file_exists():
     assert not missing, "references to files the repository does not hold:\n" + "\n".join(missing)
 
 
-def test_the_check_catches_a_missing_design_note_and_a_renamed_module():
+def test_the_check_catches_a_missing_note_and_a_renamed_module():
     tracked = {"sim/gl.py", "sim/nav/env.py", "docs/usage.md"}
-    text = "see DESIGN.md and gl.py\nthe env (sim/nav/nav_env.py), docs/usage.md, env.py\n"
+    text = "see NOTES.md and gl.py\nthe env (sim/nav/nav_env.py), docs/usage.md, env.py\n"
     assert set(missing_citations("sim/x.py", text, tracked)) == {
-        "sim/x.py:1: DESIGN.md",
+        "sim/x.py:1: NOTES.md",
         "sim/x.py:2: sim/nav/nav_env.py",
     }

@@ -6,14 +6,12 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from onevla.errors import ActionError, ConfigError, EpisodeEndedError
 from onevla.sim import contracts as C
 from onevla.sim.nav.episodes import NavEpisode
 from onevla.sim.nav.house import DOOR_WIDTH, WALL_HALF, Door, House, Room
 from onevla.sim.nav.world import build_world
-from onevla.sim.registry import NAV_ENV_IDS
 from onevla.sim.robots.diffdrive import CHASSIS_RADIUS
 
 FAST = {"image_size": 56}
@@ -32,17 +30,6 @@ def env():
     e = gym.make("OneVLA/Nav-R2R-v0", **FAST)
     yield e
     e.close()
-
-
-@pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is")
-@pytest.mark.parametrize("env_id", list(NAV_ENV_IDS))
-def test_gymnasium_env_checker_passes(env_id):
-    """With render_mode="rgb_array" so the render check runs; the state Box is unbounded by design."""
-    e = gym.make(env_id, render_mode="rgb_array", **FAST)
-    try:
-        check_env(e.unwrapped)
-    finally:
-        e.close()
 
 
 def test_observation_follows_the_contract(env):

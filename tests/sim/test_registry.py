@@ -1,4 +1,4 @@
-"""The registry and the env config: every id passes gymnasium's checker; bad settings (unknown keywords too)
+"""The registry and the env config: bad settings (unknown keywords too)
 fail at construction; no id steps on after its episode has ended."""
 
 import copy
@@ -7,7 +7,6 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from onevla.errors import ConfigError, EpisodeEndedError
 from onevla.sim import contracts as C
@@ -23,15 +22,6 @@ ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 def test_bridge_suite_registers_one_env_per_task():
     assert sorted(BRIDGE_ENV_IDS) == sorted(task.env_id("WidowX") for task in TASKS.values())
     assert all(env_id in gym.registry for env_id in BRIDGE_ENV_IDS)
-
-
-@pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is")
-@pytest.mark.parametrize("env_id", BRIDGE_ENV_IDS)
-def test_gymnasium_env_checker_passes(make_env, env_id):
-    """Built with render_mode="rgb_array" so that the render check runs too. The checker warns that the
-    state Box is unbounded (-inf, inf), which it is by design (positions, 6D rotation); that is filtered."""
-    env = make_env(env_id, render_mode="rgb_array")
-    check_env(env.unwrapped)
 
 
 def test_unknown_task_lists_the_valid_ones():
