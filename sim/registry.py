@@ -1,9 +1,9 @@
 """The registry: every OneVLA env id, its suite, and its gymnasium registration, in one table.
 
 A suite is a named group of envs with what it takes to evaluate them and to record demonstrations of them:
-`bridge` (the WidowX manipulation tasks), `r2r` and `rxr` (navigation, one env each); one dataset per suite
-and robot. `onevla eval --suite` and `onevla generate --suite` read it, and so do the report and the
-rollouts (a suite's result keys).
+`bridge` (the four manipulation tasks on the WidowX), `franka` (the same tasks on the Franka Panda), `r2r`
+and `rxr` (navigation, one env each); one dataset per suite and robot. `onevla eval --suite` and
+`onevla generate --suite` read it, and so do the report and the rollouts (a suite's result keys).
 
 Importing `onevla.sim` registers every env id with gymnasium under the `OneVLA` namespace (idempotently,
 the convention of ale_py and gymnasium_robotics), so `gymnasium.make("OneVLA/WidowX-PutCarrotOnPlate-v0")`
@@ -29,9 +29,13 @@ NAV_ENTRY_POINT = "onevla.sim.nav.env:NavEnv"
 NAV_ENV_IDS = {"OneVLA/Nav-R2R-v0": "r2r", "OneVLA/Nav-RxR-v0": "rxr"}  # env id -> style
 
 
-def bridge_env_ids() -> dict[str, str]:
-    """Env id -> task name for the WidowX Bridge suite."""
-    return {task.env_id("WidowX"): name for name, task in TASKS.items()}
+# The arms the Bridge tasks run on: robot name (sim/robots/arms.py) -> its suite and its env ids' prefix.
+BRIDGE_ROBOTS = {"widowx": ("bridge", "WidowX"), "franka": ("franka", "Franka")}
+
+
+def bridge_env_ids(robot: str = "widowx") -> dict[str, str]:
+    """Env id -> task name for the Bridge tasks on arm `robot`."""
+    return {task.env_id(BRIDGE_ROBOTS[robot][1]): name for name, task in TASKS.items()}
 
 
 def env_config(config_cls: type, kwargs: dict):
@@ -196,18 +200,22 @@ def _bridge_native(step) -> np.ndarray:
     return np.asarray(step.label[C.MANI_SLICE], dtype=np.float32)
 
 
-SUITES: dict[str, Suite] = {
-    "bridge": Suite(
-        name="bridge",
-        robot="widowx",
+def _bridge_suite(robot: str) -> Suite:
+    return Suite(
+        name=BRIDGE_ROBOTS[robot][0],
+        robot=robot,
         task_type=C.TASK_MANI,
-        env_ids=tuple(bridge_env_ids()),
+        env_ids=tuple(bridge_env_ids(robot)),
         fps=5,
         native_action_dim=C.MANI_SLICE.stop - C.MANI_SLICE.start,
         make_expert=_bridge_expert,
         native_action=_bridge_native,
         check_env_kwargs=_check_bridge_kwargs,
-    ),
+    )
+
+
+SUITES: dict[str, Suite] = {
+    **{BRIDGE_ROBOTS[robot][0]: _bridge_suite(robot) for robot in BRIDGE_ROBOTS},
     "r2r": _nav_suite("r2r"),
     "rxr": _nav_suite("rxr"),
 }
@@ -254,10 +262,12 @@ def register_envs() -> None:
     """Register every env id with gymnasium (idempotent); `onevla.sim` calls it on import."""
     import gymnasium as gym
 
-    entry_points = {**dict.fromkeys(SUITES["bridge"].env_ids, BRIDGE_ENTRY_POINT),
-                    **dict.fromkeys(NAV_ENV_IDS, NAV_ENTRY_POINT)}  # fmt: skip
-    keywords = {**{e: {"task": t} for e, t in bridge_env_ids().items()},
-                **{e: {"style": s} for e, s in NAV_ENV_IDS.items()}}  # fmt: skip
+    entry_points = dict.fromkeys(NAV_ENV_IDS, NAV_ENTRY_POINT)
+    keywords = {e: {"style": s} for e, s in NAV_ENV_IDS.items()}
+    for robot in BRIDGE_ROBOTS:
+        for env_id, task in bridge_env_ids(robot).items():
+            entry_points[env_id] = BRIDGE_ENTRY_POINT
+            keywords[env_id] = {"task": task, "robot": robot}
     for env_id in env_ids():
         if env_id not in gym.registry:
             # Each env truncates at its own max_steps (a field of its config), so no TimeLimit wrapper.

@@ -148,9 +148,12 @@ def _cell(rates: dict | None, key: str) -> str:
 
 
 def ablation_table(results: dict[str, dict[str, dict]], config: AblateConfig) -> str:
+    from onevla.sim.registry import get_suite
+
     suites = list(dict.fromkeys(s for per_arm in results.values() for s in per_arm))
     columns = [(s, "success_rate", f"{s} SR") for s in suites]
-    columns += [(s, "oracle_success_rate", f"{s} OSR") for s in suites if s != "bridge"]
+    navigation = [s for s in suites if get_suite(s).task_type == C.TASK_NAVI]
+    columns += [(s, "oracle_success_rate", f"{s} OSR") for s in navigation]
     rows = [
         f"**Ablations** ({config.preset} preset, {config.steps} steps each, seed {config.seed}; "
         f"{config.episodes} episodes per task)",

@@ -13,6 +13,8 @@ ratio above its goal on any machine.
 - `ik_ms`: milliseconds per control step's IK (`controller.solve()`), the median over back-to-back solves
   of the IK problems the measured steps posed (inside a step, right after rendering, the same solve takes
   about twice as long here: recorded as `ik_in_step_ms` in the blocks).
+These three are measured on each arm of `robots`, the same task and goals: the WidowX's under these names,
+another arm's with its name appended (`env_step_overhead_franka`, `render_overhead_franka`, `ik_ms_franka`).
 
 - `nav_step_overhead`: the navigation env's `step` over its bare pieces (the same `mj_step` calls from the
   same state with the wheel commands the step issued, and a bare render of the egocentric camera), and
@@ -56,7 +58,6 @@ UNITS = {"env_step_overhead": "ratio", "render_overhead": "ratio", "ik_ms": "ms"
 NAV_GOALS = {"nav_step_overhead": 1.05, "nav_render_ms": 10.0}
 NAV_UNITS = {"nav_step_overhead": "ratio", "nav_render_ms": "ms"}
 NAV_ENV_ID = "OneVLA/Nav-R2R-v0"
-ROBOT = "WidowX"  # the env ids are "OneVLA/<robot>-<task>-v0"
 SEED = 0  # first episode seed; each later episode takes the next one
 WARMUP_STEPS = 3  # untimed env steps (and replays) before the first block: caches, lazy allocations
 RENDER_REPS = 25  # renders of every camera per block, env and bare alternately, for render_overhead
@@ -68,6 +69,7 @@ class BenchConfig:
     """Side-by-side timing ratios of the hot paths; the defaults take about 4 minutes on 2 cores."""
 
     task: str = "PutCarrotOnPlate"  # a name in onevla.sim.bridge.tasks.TASKS
+    robots: tuple[str, ...] = ("widowx", "franka")  # arms the env metrics are measured on (empty: none)
     image_size: int = 112  # [px] square observation images; a multiple of 28, as for the env
     steps: int = 60  # env steps per measured block, driven by the scripted expert (untimed resets)
     blocks: int = 5  # interleaved repetitions; each metric is the median over blocks
@@ -88,7 +90,8 @@ class BenchConfig:
     def __post_init__(self):
         from onevla.sim.bridge.env import BridgeEnvConfig
 
-        BridgeEnvConfig(task=self.task, image_size=self.image_size)  # the env's own checks
+        for robot in self.robots:
+            BridgeEnvConfig(task=self.task, image_size=self.image_size, robot=robot)  # the env's own checks
         for name in ("steps", "blocks"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"BenchConfig.{name} must be at least 1; got {getattr(self, name)}")
@@ -227,15 +230,86 @@ def _versions() -> dict:
 
 def run_bench(config: BenchConfig) -> dict:
     """Measure every metric; the JSON-able result has the metrics, raw per-block timings, config, versions."""
-    from onevla.sim.bridge.expert import BridgeExpert
     from onevla.sim.gl import preload_triton
-    from onevla.sim.registry import make
 
     # The bench renders with bare mujoco.Renderers (the baselines) and later loads the model: Triton first,
     # before any GL context, as the env's own renderer does (sim/gl.py).
     preload_triton()
 
-    env = make(get_task(config.task).env_id(ROBOT), image_size=config.image_size)
+    metrics, blocks, renders = {}, {}, 0
+    for robot in config.robots:
+        suffix = "" if robot == "widowx" else f"_{robot}"  # the WidowX's names are the bench's first ones
+        arm_blocks, ik_calls, renders = _arm_blocks(config, robot)
+        blocks.update({f"{name}{suffix}": values for name, values in arm_blocks.items()})
+        for name, goal in GOALS.items():
+            if name == "ik_ms":  # a per-call cost: the median over every back-to-back solve
+                value = 1e3 * statistics.median(ik_calls)
+            else:  # a ratio: the median over blocks
+                value = statistics.median(arm_blocks[name])
+            value = float(value)
+            metrics[f"{name}{suffix}"] = {"value": value, "goal": goal, "ok": bool(value <= goal),
+                                          "unit": UNITS[name]}  # fmt: skip
+    if config.nav_steps:
+        nav_blocks = _nav_bench(config)
+        blocks.update(nav_blocks)
+        for name, goal in NAV_GOALS.items():
+            value = float(statistics.median(nav_blocks[name]))
+            metrics[name] = {"value": value, "goal": goal, "ok": bool(value <= goal), "unit": NAV_UNITS[name]}
+    datagen = _datagen(config) if config.datagen_episodes else {}
+    if datagen:
+        rate_1w, rate_2w = datagen["steady_episodes_per_s"]
+        metrics["datagen_episodes_per_s"] = {"value": rate_1w, "goal": None, "ok": True, "unit": "ep/s"}
+        scaling = rate_2w / rate_1w
+        goal = MIN_GOALS["datagen_scaling_2w"]
+        metrics["datagen_scaling_2w"] = {"value": scaling, "goal": goal, "ok": bool(scaling >= goal),
+                                         "unit": "ratio", "direction": ">="}  # fmt: skip
+    model = {}
+    if config.model_presets:
+        from onevla.tools.bench_model import model_metrics
+
+        model_part, model = model_metrics(config.model_presets, config.model_reps)
+        metrics.update(model_part)
+    if config.flops_presets:
+        from onevla.tools.bench_model import flops_metrics
+
+        flops_part, model["flops_per_sample"] = flops_metrics(config.flops_presets)
+        metrics.update(flops_part)
+    evaluation = {}
+    if config.eval_episodes:
+        from onevla.tools.bench_eval import eval_metrics
+
+        eval_part, evaluation = eval_metrics(config.eval_episodes)
+        metrics.update(eval_part)
+    training = {}
+    if config.train_steps or config.mfu_blocks or config.speedup_steps:
+        from onevla.tools.bench_train import train_metrics
+
+        train_part, training = train_metrics(config.train_steps, config.mfu_blocks, config.speedup_steps)
+        metrics.update(train_part)
+    counts = {
+        "steps_per_block": config.steps,
+        "renders_per_block": renders,
+        "ik_solves_per_block": IK_PASSES * config.steps,
+    }
+    return {
+        "metrics": metrics,
+        "blocks": {**blocks, **counts},
+        "datagen": datagen,
+        "model": model,
+        "train": training,
+        "eval": evaluation,
+        "config": asdict(config),
+        "versions": _versions(),
+    }
+
+
+def _arm_blocks(config: BenchConfig, robot: str) -> tuple[dict[str, list[float]], list[float], int]:
+    """The Bridge env's blocks on arm `robot`: per-block timings and ratios, every back-to-back IK solve's
+    seconds, and the renders per block."""
+    from onevla.sim.bridge.expert import BridgeExpert
+    from onevla.sim.registry import BRIDGE_ROBOTS, make
+
+    env = make(get_task(config.task).env_id(BRIDGE_ROBOTS[robot][1]), image_size=config.image_size)
     base = env.unwrapped
     bare = _BareStep(base)
     expert = BridgeExpert(base)
@@ -300,67 +374,7 @@ def run_bench(config: BenchConfig) -> dict:
     finally:
         bare.close()
         env.close()
-
-    metrics = {}
-    for name, goal in GOALS.items():
-        if name == "ik_ms":  # a per-call cost: the median over every back-to-back solve
-            value = 1e3 * statistics.median(ik_calls)
-        else:  # a ratio: the median over blocks
-            value = statistics.median(blocks[name])
-        value = float(value)
-        metrics[name] = {"value": value, "goal": goal, "ok": bool(value <= goal), "unit": UNITS[name]}
-    if config.nav_steps:
-        nav_blocks = _nav_bench(config)
-        blocks.update(nav_blocks)
-        for name, goal in NAV_GOALS.items():
-            value = float(statistics.median(nav_blocks[name]))
-            metrics[name] = {"value": value, "goal": goal, "ok": bool(value <= goal), "unit": NAV_UNITS[name]}
-    datagen = _datagen(config) if config.datagen_episodes else {}
-    if datagen:
-        rate_1w, rate_2w = datagen["steady_episodes_per_s"]
-        metrics["datagen_episodes_per_s"] = {"value": rate_1w, "goal": None, "ok": True, "unit": "ep/s"}
-        scaling = rate_2w / rate_1w
-        goal = MIN_GOALS["datagen_scaling_2w"]
-        metrics["datagen_scaling_2w"] = {"value": scaling, "goal": goal, "ok": bool(scaling >= goal),
-                                         "unit": "ratio", "direction": ">="}  # fmt: skip
-    model = {}
-    if config.model_presets:
-        from onevla.tools.bench_model import model_metrics
-
-        model_part, model = model_metrics(config.model_presets, config.model_reps)
-        metrics.update(model_part)
-    if config.flops_presets:
-        from onevla.tools.bench_model import flops_metrics
-
-        flops_part, model["flops_per_sample"] = flops_metrics(config.flops_presets)
-        metrics.update(flops_part)
-    evaluation = {}
-    if config.eval_episodes:
-        from onevla.tools.bench_eval import eval_metrics
-
-        eval_part, evaluation = eval_metrics(config.eval_episodes)
-        metrics.update(eval_part)
-    training = {}
-    if config.train_steps or config.mfu_blocks or config.speedup_steps:
-        from onevla.tools.bench_train import train_metrics
-
-        train_part, training = train_metrics(config.train_steps, config.mfu_blocks, config.speedup_steps)
-        metrics.update(train_part)
-    counts = {
-        "steps_per_block": config.steps,
-        "renders_per_block": RENDER_REPS * len(base.config.cameras),
-        "ik_solves_per_block": IK_PASSES * config.steps,
-    }
-    return {
-        "metrics": metrics,
-        "blocks": {**blocks, **counts},
-        "datagen": datagen,
-        "model": model,
-        "train": training,
-        "eval": evaluation,
-        "config": asdict(config),
-        "versions": _versions(),
-    }
+    return blocks, ik_calls, RENDER_REPS * len(base.config.cameras)
 
 
 def _nav_bench(config: BenchConfig) -> dict[str, list[float]]:

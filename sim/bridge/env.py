@@ -1,4 +1,5 @@
-"""The manipulation environment: one Bridge task, the WidowX arm, the unified action.
+"""The manipulation environment: one Bridge task, one arm (the WidowX, or the Franka Panda), the unified
+action.
 
 Control at 5 Hz: each `step` accumulates the action's end-effector deltas onto the target pose, solves
 mink IK once per step (see controller.py) and runs 100 physics substeps at 500 Hz toward the joint targets.
@@ -26,12 +27,12 @@ from onevla.sim.bridge.layouts import (
     sample_layout,
 )
 from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS
-from onevla.sim.bridge.scene import PARK_Z, THIRD_PERSON_LOOKAT, THIRD_PERSON_POS, build_scene, look_at_quat
+from onevla.sim.bridge.scene import PARK_Z, build_scene, look_at_quat, mount
 from onevla.sim.bridge.tasks import get_task
 from onevla.sim.divergence import diverged, warning_counts
 from onevla.sim.env import SimEnv
 from onevla.sim.registry import env_config
-from onevla.sim.robots.widowx import READY_ARM_Q, add_keyframes, robot_only_spec
+from onevla.sim.robots.arms import add_keyframes, check_robot, robot_only_spec
 
 CONTROL_HZ = 5
 PHYSICS_HZ = 500
@@ -49,6 +50,7 @@ class BridgeEnvConfig:
     """How one manipulation env is built; every field can be passed to `gymnasium.make` as a keyword."""
 
     task: str = "PutCarrotOnPlate"  # a name in onevla.sim.bridge.tasks.TASKS
+    robot: str = "widowx"  # the arm: a name in onevla.sim.robots.arms.ARMS ("widowx" or "franka")
     split: str = "train"  # "train" (drawn layouts) or "benchmark" (24 fixed configurations)
     randomization: str = "full"  # training randomisation level: none | low | full
     image_size: int = 112  # [px] square images; a multiple of 28 (Qwen2.5-VL merges 14 px patches 2x2)
@@ -65,6 +67,7 @@ class BridgeEnvConfig:
 
     def __post_init__(self):
         task = get_task(self.task)
+        check_robot(self.robot)
         if self.protocol not in C.MANI_PROTOCOLS:
             raise ConfigError(f"protocol must be one of {', '.join(C.MANI_PROTOCOLS)}; got {self.protocol!r}")
         if self.max_steps is None:
@@ -113,11 +116,13 @@ class BridgeEnv(SimEnv):
         self.config = env_config(BridgeEnvConfig, kwargs)
         super().__init__()
         self.task = get_task(self.config.task)
-        spec, self.arm = build_scene(self.task)
+        self.mount = mount(self.config.robot)
+        spec, self.arm = build_scene(self.task, robot=self.config.robot)
         self.mj_spec = spec  # (gymnasium's Env.spec is the registration's EnvSpec)
         self.model = add_keyframes(spec, self.arm)
         self.data = mujoco.MjData(self.model)
-        self.controller = EEDeltaController(self.arm, robot_only_spec().compile(), 1.0 / CONTROL_HZ)
+        ik_spec, _ = robot_only_spec(self.config.robot)
+        self.controller = EEDeltaController(self.arm, ik_spec.compile(), 1.0 / CONTROL_HZ)
         self._index_model()
         self._nominal = {
             "geom_rgba": self.model.geom_rgba.copy(),
@@ -166,9 +171,9 @@ class BridgeEnv(SimEnv):
         rng = np.random.default_rng(self.episode_seed)
         if self.config.split == "benchmark":
             index = int(options.get("config_index", self.episode_seed % N_BENCHMARK))
-            layout = benchmark_layout(self.task, index)
+            layout = benchmark_layout(self.task, index, self.mount.workspace)
         else:
-            layout = sample_layout(self.task, self.config.randomization, rng)
+            layout = sample_layout(self.task, self.config.randomization, rng, self.mount.workspace)
         self._apply_layout(layout)
         return self.observation(), self._info(IKResult(True, None, 0.0, 0.0))
 
@@ -228,13 +233,14 @@ class BridgeEnv(SimEnv):
             m.geom_rgba[self._table_geom, :3] = layout.table_rgb
         m.light_diffuse[self._key_light] *= layout.light_scale
         m.light_pos[self._key_light] += layout.light_offset
-        cam_pos = np.array(THIRD_PERSON_POS) + layout.camera_offset
+        cam_pos = np.array(self.mount.third_person_pos) + layout.camera_offset
         m.cam_pos[self._cam_third] = cam_pos
         m.cam_quat[self._cam_third] = look_at_quat(
-            cam_pos, np.array(THIRD_PERSON_LOOKAT) + layout.lookat_offset
+            cam_pos, np.array(self.mount.third_person_lookat) + layout.lookat_offset
         )
 
-        mujoco.mj_resetDataKeyframe(m, d, self._ready_key)  # the arm at SimplerEnv's start pose, open
+        # the arm at its start pose (the WidowX's is SimplerEnv's), the gripper open
+        mujoco.mj_resetDataKeyframe(m, d, self._ready_key)
         placed = {self.task.source: layout.source, self.task.target: layout.target, **layout.distractors}
         for k, name in enumerate(self._body):
             obj = OBJECTS[name]
@@ -245,7 +251,7 @@ class BridgeEnv(SimEnv):
                 pose = None
                 pos = (-0.6 - 0.2 * k, 0.0, PARK_Z)
             self._set_free_pose(name, np.array(pos), pose.yaw if pose is not None else 0.0)
-        self.controller.reset(np.array(READY_ARM_Q), C.GRIPPER_OPEN)
+        self.controller.reset(np.array(self.arm.ready_arm_q), C.GRIPPER_OPEN)
         self._write_ctrl()
         mujoco.mj_forward(m, d)
         for _ in range(SETTLE_STEPS):

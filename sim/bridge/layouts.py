@@ -14,6 +14,14 @@ Two splits:
           3 distractors.
 A layout is a plain JSON-able dataclass, so an episode's scene is recorded next to its data.
 
+Both splits are laid out in an arm's `Workspace`: around its centre in the base frame, every distance
+(grid, training squares, distractor region) times its scale. The WidowX's is Bridge's (scale 1). The
+Franka's is 1.3 times larger: its hand is 20 cm across the fingers' line (the WidowX's gripper about 6 cm),
+and at Bridge's 15 cm spacing it came down on the basket's 7.4 cm rim when it grasped an eggplant lying
+across the line to the basket (the expert's benchmark success 83 % on that task; 100 % at 1.3). Its
+training layouts also keep the target and the distractors out of the hand's footprint at the source
+(`Workspace.hand_half`): drawn as the WidowX's, 21 of 100 eggplant layouts put the basket there.
+
 Why the angle is drawn. The gripper starts over the centre. Drawing both positions uniformly in one square
 and rejecting overlaps put a large target (a 14-16 cm towel, plate or basket) opposite the source almost
 always: the unit directions of source and target from the centre correlated at -0.6 to -0.7 per axis, and a
@@ -40,8 +48,20 @@ N_BENCHMARK = 24
 _CORNERS = ((-1, -1), (-1, 1), (1, 1), (1, -1))
 _BENCHMARK_PAIRS = tuple((i, j) for i in range(4) for j in range(4) if i != j)
 FOOTPRINT_MARGIN = 0.01  # [m] clearance kept between any two objects' footprints at reset
-DISTRACTOR_REGION = ((0.16, 0.46), (-0.24, 0.24))  # [m] base-frame x and y ranges
+DISTRACTOR_REGION = ((-0.14, 0.16), (-0.24, 0.24))  # [m] x and y ranges about the workspace centre
 MAX_TRIES = 2000  # draws per object; a source in line with a large target fits in about 1 of 50
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where an arm's layouts are drawn: the centre (x, y)  [m] in its base frame and a scale on every
+    distance of the layouts (sim/bridge/scene.py gives each arm its own)."""
+
+    center: tuple[float, float]
+    scale: float = 1.0
+    # [m] half sizes (along the fingers' closing line, across it) of the hand's footprint at a grasp, with
+    # a margin: the training layouts keep every other object out of it (`hand_blocked`). None: no check.
+    hand_half: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -74,26 +94,46 @@ class EpisodeLayout:
         return asdict(self)
 
 
-def _rect(name: str, pose: Pose2D, margin: float = 0.0) -> np.ndarray:
-    """Corners (4, 2) of an object's footprint  [m], grown by `margin`."""
-    hx, hy = OBJECTS[name].footprint_half
-    hx, hy = hx + margin, hy + margin
+def _corners(half: tuple[float, float], pose: Pose2D, margin: float = 0.0) -> np.ndarray:
+    """Corners (4, 2) of a rectangle of half sizes `half` (in the pose's frame) at `pose`  [m], grown by
+    `margin`."""
+    hx, hy = half[0] + margin, half[1] + margin
     c, s = np.cos(pose.yaw), np.sin(pose.yaw)
     local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
     return local @ np.array([[c, s], [-s, c]]) + np.array([pose.x, pose.y])
 
 
-def footprints_overlap(name_a: str, pose_a: Pose2D, name_b: str, pose_b: Pose2D, margin: float) -> bool:
-    """Separating-axis test of two oriented footprints, each grown by margin/2."""
-    a, b = _rect(name_a, pose_a, margin / 2), _rect(name_b, pose_b, margin / 2)
+def _rect(name: str, pose: Pose2D, margin: float = 0.0) -> np.ndarray:
+    """Corners (4, 2) of an object's footprint  [m], grown by `margin`."""
+    return _corners(OBJECTS[name].footprint_half, pose, margin)
+
+
+def _separated(a: np.ndarray, b: np.ndarray) -> bool:
+    """Separating-axis test of two rectangles given by their corners."""
     for poly in (a, b):
         for k in range(2):
             edge = poly[k + 1] - poly[k]
             axis = np.array([-edge[1], edge[0]])
             pa, pb = a @ axis, b @ axis
             if pa.max() < pb.min() or pb.max() < pa.min():
-                return False
-    return True
+                return True
+    return False
+
+
+def footprints_overlap(name_a: str, pose_a: Pose2D, name_b: str, pose_b: Pose2D, margin: float) -> bool:
+    """Separating-axis test of two oriented footprints, each grown by margin/2."""
+    return not _separated(_rect(name_a, pose_a, margin / 2), _rect(name_b, pose_b, margin / 2))
+
+
+def hand_blocked(workspace: Workspace, source: Pose2D, name: str, pose: Pose2D) -> bool:
+    """Whether object `name` at `pose` lies under the arm's hand as it grasps the source at `source`: the
+    hand's footprint, centred on the source with its long side along the fingers' closing line (the
+    source's y axis, as the expert grasps), against the object's footprint. False where the workspace has
+    no hand footprint."""
+    if workspace.hand_half is None:
+        return False
+    along, across = workspace.hand_half
+    return not _separated(_corners((across, along), source), _rect(name, pose))
 
 
 def check_split_and_level(split: str, level: str) -> None:
@@ -103,18 +143,18 @@ def check_split_and_level(split: str, level: str) -> None:
         raise ConfigError(f"randomization level must be one of {', '.join(LEVELS)}; got {level!r}")
 
 
-def benchmark_layout(task: BridgeTask, index: int) -> EpisodeLayout:
-    """SimplerEnv-style fixed configuration `index` in [0, 24) of `task`."""
+def benchmark_layout(task: BridgeTask, index: int, workspace: Workspace) -> EpisodeLayout:
+    """SimplerEnv-style fixed configuration `index` in [0, 24) of `task` in an arm's `workspace`."""
     if not 0 <= index < N_BENCHMARK:
         raise ConfigError(f"benchmark config_index must be in [0, {N_BENCHMARK}); got {index}")
-    from onevla.sim.bridge.scene import WORKSPACE_CENTER
+    center = np.asarray(workspace.center, dtype=float)
 
     n_yaws = len(task.source_yaws)
     grid, pair = divmod(index // n_yaws, len(_BENCHMARK_PAIRS))
     (i, j), yaw = _BENCHMARK_PAIRS[pair], task.source_yaws[index % n_yaws]
-    half = task.benchmark_grid_halves[grid]
-    src_xy = WORKSPACE_CENTER + half * np.array(_CORNERS[i])
-    tgt_xy = WORKSPACE_CENTER + half * np.array(_CORNERS[j])
+    half = task.benchmark_grid_halves[grid] * workspace.scale
+    src_xy = center + half * np.array(_CORNERS[i])
+    tgt_xy = center + half * np.array(_CORNERS[j])
     return EpisodeLayout(
         split="benchmark",
         level="none",
@@ -125,10 +165,13 @@ def benchmark_layout(task: BridgeTask, index: int) -> EpisodeLayout:
     )
 
 
-def sample_layout(task: BridgeTask, level: str, rng: np.random.Generator) -> EpisodeLayout:
-    """A training layout drawn from `rng` at randomisation `level`."""
+def sample_layout(
+    task: BridgeTask, level: str, rng: np.random.Generator, workspace: Workspace
+) -> EpisodeLayout:
+    """A training layout drawn from `rng` at randomisation `level` in an arm's `workspace`."""
     check_split_and_level("train", level)
-    from onevla.sim.bridge.scene import WORKSPACE_CENTER
+    center, scale = np.asarray(workspace.center, dtype=float), workspace.scale
+    train_half, target_half = TRAIN_HALF * scale, TARGET_HALF * scale
 
     target_yaw_range = {"none": 0.0, "low": 0.3, "full": np.pi}[level]
     if OBJECTS[task.target].name in ("towel", "basket"):
@@ -138,15 +181,15 @@ def sample_layout(task: BridgeTask, level: str, rng: np.random.Generator) -> Epi
     angle = rng.uniform(0, np.pi) * rng.choice((-1.0, 1.0))
     rejected = 0
     for _ in range(MAX_TRIES):
-        tgt_off = rng.uniform(-TARGET_HALF, TARGET_HALF, 2)
+        tgt_off = rng.uniform(-target_half, target_half, 2)
         heading = np.arctan2(tgt_off[1], tgt_off[0]) + angle
-        src_off = rng.uniform(0, TRAIN_HALF * np.sqrt(2)) * np.array([np.cos(heading), np.sin(heading)])
-        src_xy, tgt_xy = WORKSPACE_CENTER + src_off, WORKSPACE_CENTER + tgt_off
+        src_off = rng.uniform(0, train_half * np.sqrt(2)) * np.array([np.cos(heading), np.sin(heading)])
+        src_xy, tgt_xy = center + src_off, center + tgt_off
         source = Pose2D(float(src_xy[0]), float(src_xy[1]), float(rng.uniform(-np.pi / 2, np.pi / 2)))
         target = Pose2D(float(tgt_xy[0]), float(tgt_xy[1]), float(rng.uniform(-1, 1) * target_yaw_range))
-        if np.all(np.abs(src_off) <= TRAIN_HALF) and not footprints_overlap(
-            task.source, source, task.target, target, FOOTPRINT_MARGIN
-        ):
+        if (np.all(np.abs(src_off) <= train_half)
+                and not footprints_overlap(task.source, source, task.target, target, FOOTPRINT_MARGIN)
+                and not hand_blocked(workspace, source, task.target, target)):  # fmt: skip
             break
         rejected += 1
     else:
@@ -157,12 +200,14 @@ def sample_layout(task: BridgeTask, level: str, rng: np.random.Generator) -> Epi
     for name in rng.permutation(DISTRACTORS)[:n_distractors]:
         for _ in range(MAX_TRIES):
             pose = Pose2D(
-                float(rng.uniform(*DISTRACTOR_REGION[0])),
-                float(rng.uniform(*DISTRACTOR_REGION[1])),
+                float(center[0] + rng.uniform(*np.multiply(DISTRACTOR_REGION[0], scale))),
+                float(center[1] + rng.uniform(*np.multiply(DISTRACTOR_REGION[1], scale))),
                 float(rng.uniform(-np.pi, np.pi)),
             )
             placed = {task.source: source, task.target: target, **distractors}
-            if not any(footprints_overlap(str(name), pose, other, p, 0.04) for other, p in placed.items()):
+            if not any(
+                footprints_overlap(str(name), pose, other, p, 0.04) for other, p in placed.items()
+            ) and not (hand_blocked(workspace, source, str(name), pose)):
                 distractors[str(name)] = pose
                 break
             rejected += 1

@@ -2,29 +2,61 @@
 lights and two cameras (third-person over the arm's shoulder, and one on the wrist).
 
 Frames: the robot base sits at the world origin on the table top (z = 0), x pointing across the table.
-The workspace centre is `WORKSPACE_CENTER` in front of the base.
+Each arm has its mount (`MOUNTS`): its layouts' workspace in front of its base, the table under it and the
+third-person camera. The WidowX's is Bridge's; the Franka's puts the workspace 0.5 m in front of its base
+(within its 0.85 m reach, gripper pointing down), 1.3 times larger for its wider hand, on a larger table,
+and its camera on the same side as the WidowX's, 0.1 m further out to the right, to see the larger arm
+and the workspace.
 """
+
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from onevla.sim.bridge.layouts import Workspace
 from onevla.sim.bridge.objects import DISTRACTORS, OBJECTS, add_object
 from onevla.sim.bridge.tasks.base import BridgeTask
 from onevla.sim.contracts import CAM_THIRD_PERSON, CAM_WRIST
+from onevla.sim.robots.arms import add_arm, check_robot
 from onevla.sim.robots.base import ArmInfo
-from onevla.sim.robots.widowx import add_widowx
+from onevla.sim.robots.panda import HAND_HALF
 
-WORKSPACE_CENTER = np.array([0.30, 0.0])  # [m] base frame
-TABLE_HALF = (0.36, 0.45, 0.02)  # [m] table top half sizes
-TABLE_CENTER_X = 0.28  # [m] the table's back edge is 0.08 m behind the base
 TABLE_RGBA = (0.55, 0.42, 0.3, 1.0)
 FLOOR_Z = -0.75  # [m]
 PARK_Z = FLOOR_Z + 0.1  # [m] unused distractors rest on the floor under the table, out of view
-
-THIRD_PERSON_POS = (-0.05, -0.38, 0.50)  # [m] above and to the right of the arm's shoulder
-THIRD_PERSON_LOOKAT = (0.32, 0.0, 0.0)
 THIRD_PERSON_FOVY = 45.0  # [deg] MuJoCo's camera fovy is always in degrees
 WRIST_FOVY = 75.0  # [deg]
+HAND_MARGIN = 0.01  # [m] kept between the Franka hand's footprint at a grasp and any other object
+
+
+@dataclass(frozen=True)
+class Mount:
+    """Where one arm's workspace, table and third-person camera are, in its base frame  [m]."""
+
+    workspace: Workspace  # where the layouts are drawn (sim/bridge/layouts.py)
+    table_half: tuple[float, float, float]  # table top half sizes
+    table_center_x: float
+    third_person_pos: tuple[float, float, float]
+    third_person_lookat: tuple[float, float, float]
+
+
+MOUNTS = {
+    # The table's back edge 0.08 m behind the base; the camera above and to the right of the shoulder.
+    "widowx": Mount(Workspace((0.30, 0.0)), (0.36, 0.45, 0.02), 0.28, (-0.05, -0.38, 0.50), (0.32, 0.0, 0.0)),
+    "franka": Mount(
+        Workspace((0.50, 0.0), 1.3, hand_half=(HAND_HALF[1] + HAND_MARGIN, HAND_HALF[0] + HAND_MARGIN)),
+        (0.50, 0.60, 0.02),
+        0.42,
+        (0.15, -0.45, 0.50),
+        (0.50, 0.0, 0.0),
+    ),
+}
+
+
+def mount(robot: str) -> Mount:
+    check_robot(robot)
+    return MOUNTS[robot]
 
 
 def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -41,11 +73,14 @@ def look_at_quat(pos, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 
 def build_scene(
-    task: BridgeTask, distractors: tuple[str, ...] = DISTRACTORS
+    task: BridgeTask, distractors: tuple[str, ...] = DISTRACTORS, robot: str = "widowx"
 ) -> tuple[mujoco.MjSpec, ArmInfo]:
-    """The scene of `task` as an MjSpec (compile it once per env; episodes only move and repaint things)."""
+    """The scene of `task` with arm `robot` as an MjSpec (compile it once per env; episodes only move and
+    repaint things)."""
+    place = mount(robot)
+    table_half, table_x = place.table_half, place.table_center_x
     spec = mujoco.MjSpec()
-    spec.modelname = f"bridge_{task.name}"
+    spec.modelname = f"bridge_{robot}_{task.name}"
     spec.compiler.degree = False
     spec.option.timestep = 0.002  # [s] 500 Hz physics
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -79,8 +114,8 @@ def build_scene(
     world.add_geom(
         name="table",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=list(TABLE_HALF),
-        pos=[TABLE_CENTER_X, 0, -TABLE_HALF[2]],
+        size=list(table_half),
+        pos=[table_x, 0, -table_half[2]],
         rgba=list(TABLE_RGBA),
         friction=[1.0, 0.01, 0.001],
     )
@@ -88,11 +123,11 @@ def build_scene(
         for sy in (-1, 1):
             world.add_geom(
                 type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[0.02, 0.02, (-FLOOR_Z - 2 * TABLE_HALF[2]) / 2],
+                size=[0.02, 0.02, (-FLOOR_Z - 2 * table_half[2]) / 2],
                 pos=[
-                    TABLE_CENTER_X + sx * (TABLE_HALF[0] - 0.03),
-                    sy * (TABLE_HALF[1] - 0.03),
-                    (FLOOR_Z - 2 * TABLE_HALF[2]) / 2,
+                    table_x + sx * (table_half[0] - 0.03),
+                    sy * (table_half[1] - 0.03),
+                    (FLOOR_Z - 2 * table_half[2]) / 2,
                 ],
                 rgba=list(TABLE_RGBA),
                 contype=0,
@@ -106,16 +141,14 @@ def build_scene(
     )
     world.add_camera(
         name=CAM_THIRD_PERSON,
-        pos=list(THIRD_PERSON_POS),
-        quat=list(look_at_quat(THIRD_PERSON_POS, THIRD_PERSON_LOOKAT)),
+        pos=list(place.third_person_pos),
+        quat=list(look_at_quat(place.third_person_pos, place.third_person_lookat)),
         fovy=THIRD_PERSON_FOVY,
     )
 
-    arm = add_widowx(spec, world)
-    gripper = spec.body(arm.gripper_body)
-    # Behind the palm, above it, looking along the gripper's x axis and slightly toward the fingertips.
-    gripper.add_camera(
-        name=CAM_WRIST, pos=[0.03, 0, 0.055], xyaxes=[0, 1, 0, -0.34, 0, -0.94], fovy=WRIST_FOVY
+    arm = add_arm(robot, spec, world)
+    spec.body(arm.gripper_body).add_camera(
+        name=CAM_WRIST, pos=list(arm.wrist_camera_pos), xyaxes=list(arm.wrist_camera_xyaxes), fovy=WRIST_FOVY
     )
 
     for name in (task.source, task.target, *distractors):

@@ -19,10 +19,13 @@ class ArmInfo:
     gripper_body: str  # the body the fingers slide in (the wrist camera rides on it)
     finger_bodies: tuple[str, str]  # left and right finger bodies (a grasp touches both)
     home_arm_q: tuple[float, ...]  # [rad] home configuration of the arm joints
+    ready_arm_q: tuple[float, ...]  # [rad] where tabletop episodes start: gripper down over the workspace
     finger_closed: float  # [m] finger joint position at gripper command -1
     finger_open: float  # [m] finger joint position at gripper command +1
     pad_inset: float  # [m] distance from a finger's joint origin to its pad's inner face
     velocity_limits: tuple[float, ...]  # [rad/s] per arm joint, used by the IK
+    wrist_camera_pos: tuple[float, float, float]  # [m] the wrist camera in the gripper body's frame
+    wrist_camera_xyaxes: tuple[float, ...]  # its image x and y axes in that frame (MuJoCo's `xyaxes`)
 
     def finger_target(self, gripper_cmd: float) -> float:
         """Map an absolute gripper command in [-1, 1] linearly to the finger range (-1 closed, +1 open)."""

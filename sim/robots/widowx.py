@@ -8,7 +8,6 @@ actuator.
 """
 
 import mujoco
-import numpy as np
 
 from onevla.sim.robots.base import ArmInfo
 
@@ -205,41 +204,12 @@ def widowx_info(prefix: str = "") -> ArmInfo:
         gripper_body=f"{p}gripper_link",
         finger_bodies=(f"{p}left_finger_link", f"{p}right_finger_link"),
         home_arm_q=HOME_ARM_Q,
+        ready_arm_q=READY_ARM_Q,
         finger_closed=FINGER_RANGE[0],
         finger_open=FINGER_RANGE[1],
         pad_inset=PAD_INSET,
         velocity_limits=(_VELOCITY_LIMIT,) * len(joints),
+        # Behind the palm, above it, looking along the gripper's x axis and slightly toward the fingertips.
+        wrist_camera_pos=(0.03, 0.0, 0.055),
+        wrist_camera_xyaxes=(0.0, 1.0, 0.0, -0.34, 0.0, -0.94),
     )
-
-
-def add_keyframes(spec: mujoco.MjSpec, info: ArmInfo) -> mujoco.MjModel:
-    """Add the `home` (`HOME_ARM_Q`, fingers closed) and `ready` (gripper open) keyframes, other bodies at
-    their default poses, and compile."""
-    model = spec.compile()
-    for key, arm_q, gripper_cmd in (("home", HOME_ARM_Q, -1.0), ("ready", READY_ARM_Q, 1.0)):
-        qpos = model.qpos0.copy()
-        ctrl = np.zeros(model.nu)
-        for joint, value in joint_positions(info, arm_q, gripper_cmd=gripper_cmd).items():
-            qpos[model.joint(joint).qposadr[0]] = value
-        for act, value in zip(info.arm_actuators, arm_q, strict=True):
-            ctrl[model.actuator(act).id] = value
-        ctrl[model.actuator(info.gripper_actuator).id] = info.finger_target(gripper_cmd)
-        spec.add_key(name=key, qpos=qpos.tolist(), ctrl=ctrl.tolist())
-    return spec.compile()
-
-
-def joint_positions(info: ArmInfo, arm_q, gripper_cmd: float = 1.0) -> dict[str, float]:
-    """Joint name -> position for arm configuration `arm_q`, fingers at the given gripper command."""
-    q = dict(zip(info.arm_joints, arm_q, strict=True))
-    f = info.finger_target(gripper_cmd)
-    q[info.finger_joints[0]], q[info.finger_joints[1]] = f, -f
-    return q
-
-
-def robot_only_spec(prefix: str = "") -> mujoco.MjSpec:
-    """A spec holding just the arm, base at the origin: the IK model, whose world frame is the base frame."""
-    spec = mujoco.MjSpec()
-    add_widowx(spec, spec.worldbody, prefix=prefix)
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.option.timestep = 0.002
-    return spec

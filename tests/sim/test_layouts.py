@@ -17,8 +17,11 @@ from onevla.sim.bridge.layouts import (
     footprints_overlap,
     sample_layout,
 )
-from onevla.sim.bridge.scene import WORKSPACE_CENTER
+from onevla.sim.bridge.scene import MOUNTS
 from onevla.sim.bridge.tasks import TASKS
+
+WORKSPACE = MOUNTS["widowx"].workspace  # the layouts the WidowX envs draw
+WORKSPACE_CENTER = np.array(WORKSPACE.center)
 
 TASK_NAMES = tuple(TASKS)
 TRAIN_SEEDS = range(30)
@@ -133,7 +136,7 @@ def test_where_the_target_stands_says_nothing_about_which_way_the_source_is(task
     task = TASKS[task_name]
     src, tgt = [], []
     for seed in range(600):
-        lo = sample_layout(task, "low", np.random.default_rng(seed))
+        lo = sample_layout(task, "low", np.random.default_rng(seed), WORKSPACE)
         src.append((lo.source.x, lo.source.y))
         tgt.append((lo.target.x, lo.target.y))
     u_src, u_tgt = (np.array(v) - WORKSPACE_CENTER for v in (src, tgt))
@@ -152,7 +155,42 @@ def test_layout_with_no_room_for_source_and_target_is_a_scene_error_naming_the_t
     monkeypatch.setattr(layouts, "TRAIN_HALF", 0.0)
     monkeypatch.setattr(layouts, "TARGET_HALF", 0.0)
     with pytest.raises(SceneError) as exc:
-        sample_layout(TASKS[task_name], "none", np.random.default_rng(0))
+        sample_layout(TASKS[task_name], "none", np.random.default_rng(0), WORKSPACE)
     message = str(exc.value)
     assert "no non-overlapping layout" in message
     assert task_name in message and f"in {MAX_TRIES} draws" in message
+
+
+FRANKA = MOUNTS["franka"].workspace
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_the_franka_benchmark_is_the_widowx_one_scaled_about_its_workspace_centre(task_name):
+    task = TASKS[task_name]
+    for index in range(N_BENCHMARK):
+        w, f = layouts.benchmark_layout(task, index, WORKSPACE), layouts.benchmark_layout(task, index, FRANKA)
+        for pose_w, pose_f in ((w.source, f.source), (w.target, f.target)):
+            offset_w = np.array([pose_w.x, pose_w.y]) - WORKSPACE_CENTER
+            offset_f = np.array([pose_f.x, pose_f.y]) - np.array(FRANKA.center)
+            np.testing.assert_allclose(offset_f, FRANKA.scale * offset_w, atol=1e-12)
+            assert pose_f.yaw == pose_w.yaw
+
+
+@pytest.mark.parametrize("task_name", TASK_NAMES)
+def test_franka_training_layouts_keep_every_other_object_out_of_the_hand_s_footprint(task_name):
+    """The Franka's hand is 20 cm along the fingers' line: nothing stands under it at the grasp."""
+    task = TASKS[task_name]
+    assert FRANKA.hand_half is not None and WORKSPACE.hand_half is None
+    for seed in TRAIN_SEEDS:
+        lay = sample_layout(task, "full", np.random.default_rng(seed), FRANKA)
+        others = {task.target: lay.target, **lay.distractors}
+        assert not any(layouts.hand_blocked(FRANKA, lay.source, n, p) for n, p in others.items()), seed
+
+
+def test_hand_footprint_lies_along_the_source_s_closing_line():
+    """An object 12 cm from the source along its y axis is under the hand; the same 12 cm along x is not."""
+    source = layouts.Pose2D(0.5, 0.0, 0.0)
+    beside_y, beside_x = layouts.Pose2D(0.5, 0.12, 0.0), layouts.Pose2D(0.62, 0.0, 0.0)
+    assert layouts.hand_blocked(FRANKA, source, "blue_block", beside_y)
+    assert not layouts.hand_blocked(FRANKA, source, "blue_block", beside_x)
+    assert not layouts.hand_blocked(WORKSPACE, source, "blue_block", beside_y)  # the WidowX: no footprint

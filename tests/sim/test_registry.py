@@ -15,13 +15,19 @@ from onevla.sim.bridge.tasks import TASKS
 from onevla.sim.nav.env import NavEnvConfig
 from onevla.sim.registry import NAV_ENV_IDS, SUITES
 
-BRIDGE_ENV_IDS = SUITES["bridge"].env_ids
+BRIDGE_ENV_IDS = (*SUITES["bridge"].env_ids, *SUITES["franka"].env_ids)
 ENV_ID = "OneVLA/WidowX-PutCarrotOnPlate-v0"
 
 
-def test_bridge_suite_registers_one_env_per_task():
-    assert sorted(BRIDGE_ENV_IDS) == sorted(task.env_id("WidowX") for task in TASKS.values())
-    assert all(env_id in gym.registry for env_id in BRIDGE_ENV_IDS)
+@pytest.mark.parametrize(
+    ("suite", "robot", "prefix"), [("bridge", "widowx", "WidowX"), ("franka", "franka", "Franka")]
+)
+def test_each_arm_has_a_suite_with_one_env_per_task(suite, robot, prefix):
+    env_ids = SUITES[suite].env_ids
+    assert SUITES[suite].robot == robot
+    assert sorted(env_ids) == sorted(task.env_id(prefix) for task in TASKS.values())
+    assert all(env_id in gym.registry for env_id in env_ids)
+    assert all(gym.spec(env_id).kwargs["robot"] == robot for env_id in env_ids)
 
 
 def test_unknown_task_lists_the_valid_ones():
@@ -43,6 +49,7 @@ def test_unknown_task_lists_the_valid_ones():
         ("protocol", "maniskill", "simpler"),
         ("cameras", ("third_person", "overhead"), "wrist"),
         ("cameras", (), "third_person"),
+        ("robot", "ur5", "franka"),
     ],
 )
 def test_bad_config_value_is_a_config_error_at_construction(field, value, valid):

@@ -5,7 +5,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from onevla.sim.robots.widowx import HOME_ARM_Q, add_keyframes, robot_only_spec, widowx_info
+from onevla.sim.robots.arms import add_keyframes, robot_only_spec
+from onevla.sim.robots.widowx import HOME_ARM_Q
 
 # The published WidowX 250 6-DoF joint ranges, written out independently of widowx.py  [rad] / [m].
 WX250S_RANGES = {
@@ -24,8 +25,8 @@ WX250S_HOME = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0, 0.015, -0.015)
 
 @pytest.fixture(scope="module")
 def robot():
-    info = widowx_info()
-    return add_keyframes(robot_only_spec(), info), info
+    spec, info = robot_only_spec("widowx")
+    return add_keyframes(spec, info), info
 
 
 @pytest.mark.parametrize("joint", tuple(WX250S_RANGES))

@@ -28,7 +28,8 @@ def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, caps
     result = json.loads(path.read_text())
     assert set(result) == {"metrics", "blocks", "datagen", "model", "train", "eval", "config", "versions"}
     assert set(EXPECTED_GOALS) == set(GOALS) and set(EXPECTED_NAV_GOALS) == set(NAV_GOALS)
-    expected = {**EXPECTED_GOALS, **EXPECTED_NAV_GOALS}
+    franka = {f"{name}_franka": goal for name, goal in EXPECTED_GOALS.items()}  # the second arm, same goals
+    expected = {**EXPECTED_GOALS, **franka, **EXPECTED_NAV_GOALS}
     assert set(result["metrics"]) == set(expected)
     for name, metric in result["metrics"].items():
         assert math.isfinite(metric["value"]) and metric["value"] > 0, name
@@ -51,6 +52,7 @@ def test_bench_main_writes_every_metric_with_its_goal_and_verdict(tmp_path, caps
         {"steps": 0},
         {"blocks": 0},
         {"task": "NoSuchTask"},
+        {"robots": ("ur5",)},
         {"image_size": 100},
         {"image_size": 0},
         {"json": ""},

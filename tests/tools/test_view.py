@@ -68,12 +68,16 @@ def test_env_id_short_id_and_task_name_are_accepted_and_each_suite_takes_its_own
         ViewConfig(task=TASK, split="val_unseen")  # a navigation split is not Bridge's
 
 
-def test_rollout_to_html_creates_the_missing_parent_folder(tmp_path):
+@pytest.mark.parametrize("task", [TASK, "Franka-PutCarrotOnPlate"])
+def test_rollout_to_html_creates_the_missing_parent_folder(tmp_path, task):
+    """On either arm; the Franka's links are drawn from their visual meshes."""
     out = tmp_path / "new" / "deeper" / "ep.html"
-    result = view_main(ViewConfig(task=TASK, steps=4, html=str(out)))
+    result = view_main(ViewConfig(task=task, steps=4, html=str(out)))
     assert out.is_file() and result["frames"] == 5  # the reset state and one per step
     (anim,) = [c for c in ms.decode_commands(out.read_text()) if c["type"] == "set_animation"]
     assert all(len(track["keys"]) == 5 for a in anim["animations"] for track in a["clip"]["tracks"])
+    if task.startswith("Franka"):
+        assert any(c.get("path", "").endswith("_link4_visual") for c in ms.decode_commands(out.read_text()))
 
 
 def test_dataset_episode_replays_to_html_with_one_keyframe_per_stored_frame(dataset, tmp_path):
