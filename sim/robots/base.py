@@ -1,8 +1,15 @@
-"""What the controller, the expert and the env need to know about an arm, whatever arm it is."""
+"""What the controller, the expert and the env need to know about an arm, whatever arm it is, and the parts
+every arm's gripper is built of the same way."""
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
+
+# Finger pads win the contact parameters (priority): stiff contact (time constant 5 ms, 2.5 physics steps)
+# so that light objects do not creep out of the grasp, which MuJoCo's default 20 ms allows.
+PAD_CONTACT = {"friction": [1.5, 0.02, 0.002], "condim": 4, "priority": 1, "solref": [0.005, 1.0],
+               "solimp": [0.95, 0.99, 0.001, 0.5, 2.0]}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -35,3 +42,38 @@ class ArmInfo:
     def opening(self, finger_q: float) -> float:
         """Gap between the two pads' inner faces  [m] for a (left) finger joint position."""
         return 2.0 * (finger_q - self.pad_inset)
+
+
+def add_finger_joint(
+    finger: mujoco.MjsBody, name: str, sign: float, finger_range: tuple[float, float]
+) -> None:
+    """A finger's slide joint along its body's y axis: the left finger's (sign +1) over `finger_range`, the
+    right one's (sign -1) over its mirror image, so both open toward their sides."""
+    lo, hi = finger_range if sign > 0 else (-finger_range[1], -finger_range[0])
+    finger.add_joint(
+        name=name,
+        type=mujoco.mjtJoint.mjJNT_SLIDE,
+        axis=[0, 1, 0],
+        range=[lo, hi],
+        limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+        armature=0.01,
+        damping=5.0,
+    )
+
+
+def add_coupled_gripper(
+    spec: mujoco.MjSpec, prefix: str, left: str, right: str, finger_range: tuple[float, float], kp: float,
+    force: float,
+) -> None:  # fmt: skip
+    """Couple the right finger joint to the left one (right = -left, an equality constraint) and drive the
+    left one with one position actuator, `{prefix}gripper` (stiffness `kp` [N/m], force limit `force` [N])."""
+    eq = spec.add_equality(name=f"{prefix}finger_coupling", type=mujoco.mjtEq.mjEQ_JOINT)
+    eq.name1, eq.name2 = right, left
+    eq.data[:5] = [0.0, -1.0, 0.0, 0.0, 0.0]  # right = -left
+    eq.solref = [0.005, 1.0]
+    grip = spec.add_actuator(name=f"{prefix}gripper", target=left, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    grip.set_to_position(kp=kp, kv=20.0)
+    grip.ctrlrange = list(finger_range)
+    grip.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    grip.forcerange = [-force, force]
+    grip.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 import trimesh
 
-from onevla.sim.robots.base import ArmInfo
+from onevla.sim.robots.base import PAD_CONTACT, ArmInfo, add_coupled_gripper, add_finger_joint
 
 NAME = "franka"
 
@@ -227,16 +227,7 @@ def add_panda(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefix
     pad_z = TCP_OFFSET - FINGER_Z  # the pads centre on the tool centre's height
     for side, sign in (("left", 1.0), ("right", -1.0)):
         finger = hand.add_body(name=f"{p}{side}_finger", pos=[0, 0, FINGER_Z], gravcomp=1.0)
-        lo, hi = FINGER_RANGE if sign > 0 else (-FINGER_RANGE[1], -FINGER_RANGE[0])
-        finger.add_joint(
-            name=f"{p}finger_joint_{side}",
-            type=mujoco.mjtJoint.mjJNT_SLIDE,
-            axis=[0, 1, 0],
-            range=[lo, hi],
-            limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-            armature=0.01,
-            damping=5.0,
-        )
+        add_finger_joint(finger, f"{p}finger_joint_{side}", sign, FINGER_RANGE)
         # The finger's stem, outside the pad's line, and its pad, whose inner face is the joint's origin.
         finger.add_geom(
             type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -254,27 +245,13 @@ def add_panda(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefix
             pos=[0, sign * 0.006, pad_z],
             mass=FINGER_MASS * 0.4,
             rgba=list(PAD_RGBA),
-            friction=[1.5, 0.02, 0.002],
-            condim=4,
             contype=_ARM_CONTYPE,
             conaffinity=_ARM_CONAFFINITY,
-            # Stiff contact that wins over the objects' (as the WidowX's pads): light objects stay gripped.
-            priority=1,
-            solref=[0.005, 1.0],
-            solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
+            **PAD_CONTACT,
         )
-    eq = spec.add_equality(name=f"{p}finger_coupling", type=mujoco.mjtEq.mjEQ_JOINT)
-    eq.name1, eq.name2 = f"{p}finger_joint_right", f"{p}finger_joint_left"
-    eq.data[:5] = [0.0, -1.0, 0.0, 0.0, 0.0]  # right = -left
-    eq.solref = [0.005, 1.0]
-    grip = spec.add_actuator(
-        name=f"{p}gripper", target=f"{p}finger_joint_left", trntype=mujoco.mjtTrn.mjTRN_JOINT
+    add_coupled_gripper(
+        spec, p, f"{p}finger_joint_left", f"{p}finger_joint_right", FINGER_RANGE, _FINGER_KP, _FINGER_FORCE
     )
-    grip.set_to_position(kp=_FINGER_KP, kv=20.0)
-    grip.ctrlrange = list(FINGER_RANGE)
-    grip.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-    grip.forcerange = [-_FINGER_FORCE, _FINGER_FORCE]
-    grip.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
     return panda_info(prefix)
 
 

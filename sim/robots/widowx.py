@@ -9,7 +9,7 @@ actuator.
 
 import mujoco
 
-from onevla.sim.robots.base import ArmInfo
+from onevla.sim.robots.base import PAD_CONTACT, ArmInfo, add_coupled_gripper, add_finger_joint
 
 NAME = "widowx"
 
@@ -136,16 +136,7 @@ def add_widowx(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefi
     )
     for side, sign in (("left", 1.0), ("right", -1.0)):
         finger = gripper.add_body(name=f"{p}{side}_finger_link", pos=[FINGER_OFFSET_X, 0, 0])
-        lo, hi = FINGER_RANGE if sign > 0 else (-FINGER_RANGE[1], -FINGER_RANGE[0])
-        finger.add_joint(
-            name=f"{p}{side}_finger",
-            type=mujoco.mjtJoint.mjJNT_SLIDE,
-            axis=[0, 1, 0],
-            range=[lo, hi],
-            limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-            armature=0.01,
-            damping=5.0,
-        )
+        add_finger_joint(finger, f"{p}{side}_finger", sign, FINGER_RANGE)
         # The finger's stem (outside the pad) and its pad, whose inner face sits PAD_INSET inside the joint.
         finger.add_geom(
             type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -161,24 +152,11 @@ def add_widowx(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefi
             pos=[FINGERTIP_X, sign * -(PAD_INSET - 0.004), 0],
             mass=0.01,
             rgba=PAD_RGBA,
-            friction=[1.5, 0.02, 0.002],
-            condim=4,
-            # The pads win the contact parameters (priority): stiff contact (time constant 5 ms, 2.5 physics
-            # steps) so that light objects do not creep out of the grasp, which MuJoCo's default 20 ms allows.
-            priority=1,
-            solref=[0.005, 1.0],
-            solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
+            **PAD_CONTACT,
         )
-    eq = spec.add_equality(name=f"{p}finger_coupling", type=mujoco.mjtEq.mjEQ_JOINT)
-    eq.name1, eq.name2 = f"{p}right_finger", f"{p}left_finger"
-    eq.data[:5] = [0.0, -1.0, 0.0, 0.0, 0.0]  # right = -left
-    eq.solref = [0.005, 1.0]
-    grip = spec.add_actuator(name=f"{p}gripper", target=f"{p}left_finger", trntype=mujoco.mjtTrn.mjTRN_JOINT)
-    grip.set_to_position(kp=_FINGER_KP, kv=20.0)
-    grip.ctrlrange = list(FINGER_RANGE)
-    grip.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-    grip.forcerange = [-_FINGER_FORCE, _FINGER_FORCE]
-    grip.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    add_coupled_gripper(
+        spec, p, f"{p}left_finger", f"{p}right_finger", FINGER_RANGE, _FINGER_KP, _FINGER_FORCE
+    )
     # The fingers' joints travel in the gripper link, so nothing collides between the links of one chain.
     for a, b in (
         ("gripper_link", "left_finger_link"),

@@ -1,7 +1,7 @@
-"""Golden Bridge rollouts: the scripted expert on the first benchmark configuration of every task must end
-where it always has (the step of its first success, the tool and the objects to the millimetre, the IK's
-record), so that a change to the scene, the controller, the IK or the expert shows up here, not first as a
-moved success rate.
+"""Golden Bridge rollouts: the scripted expert on the first benchmark configuration of every task, on both
+arms, must end where it always has (the step of its first success, the tool and the objects to the
+millimetre, the IK's record), so that a change to the scene, an arm, the controller, the IK or the expert
+shows up here, not first as a moved success rate.
 
 To regenerate on purpose after such a change: `ONEVLA_REGEN_GOLDEN=1 .venv/bin/python -m pytest
 tests/sim/test_bridge_golden.py`, then review the diff of tests/sim/golden/bridge_rollouts.json and commit it.
@@ -21,8 +21,11 @@ SEED = 0  # the benchmark's configuration 0 of each task
 MM = 3  # decimals of a position [m]: millimetres
 
 
+ENV_IDS = (*registry.SUITES["bridge"].env_ids, *registry.SUITES["franka"].env_ids)  # each task on each arm
+
+
 def _rollout(env_id: str) -> dict:
-    suite = registry.SUITES["bridge"]
+    suite = registry.suite_of(env_id)
     env = registry.make(env_id, image_size=56, cameras=(C.CAM_THIRD_PERSON,))
     try:
         obs, info = env.reset(seed=SEED)
@@ -53,7 +56,7 @@ def _rollout(env_id: str) -> dict:
 
 
 def test_golden_bridge_rollouts_are_unchanged():
-    got = [_rollout(env_id) for env_id in registry.SUITES["bridge"].env_ids]
+    got = [_rollout(env_id) for env_id in ENV_IDS]
     if os.environ.get("ONEVLA_REGEN_GOLDEN"):
         GOLDEN.write_text(json.dumps(got, indent=1) + "\n")
     assert all(r["success"] for r in got), "the expert must succeed on every task's first configuration"
