@@ -6,8 +6,8 @@ beyond the flange and each finger sliding 0 .. 0.04 m (opening 0 .. 80 mm).
 A Craig DH row (a_{i-1}, d_i, alpha_{i-1}) places link i at Rot_x(alpha) Trans_x(a) Trans_z(d) in its
 parent with the joint about the new z axis; the translation along z commutes with the joint's rotation, so
 each body sits at (a, -sin(alpha) d, cos(alpha) d) turned by alpha about x. Link masses are the published
-identified values (about 18 kg in all); collision geometry is capsules and boxes (group 3, not drawn), the
-look is a trimesh surface per link (visual only).
+identified values (16.8 kg moving, with the hand); collision geometry is capsules and boxes (group 3, not
+drawn), the look is a trimesh surface per link (visual only).
 
 Drives: position servos with Menagerie's gains (kp 4500 .. 2000) and the published torque limits (87 N m on
 joints 1-4, 12 N m on 5-7) under `implicitfast`, and the links gravity-compensated (`gravcomp`), as the real
@@ -50,6 +50,7 @@ _RANGES = (
 VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)  # [rad/s]
 _MASSES = (4.97, 0.646, 3.228, 3.587, 1.226, 1.666, 0.735)  # [kg] links 1..7 (identified values)
 BASE_MASS = 2.9  # [kg] link 0
+BASE_TOP = 0.14  # [m] link 0's height
 HAND_MASS = 0.73  # [kg]
 HAND_HALF = (0.025, 0.1, 0.03)  # [m] the hand's collision box: 20 cm along the fingers' line (its y)
 FINGER_MASS = 0.015  # [kg] each
@@ -162,11 +163,20 @@ def add_panda(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefix
     p = prefix
     base = parent.add_body(name=f"{p}link0", pos=list(pos))
     _add_collision(
-        base, BASE_MASS, type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.07, 0.07, 0], pos=[0, 0, 0.07]
+        base,
+        BASE_MASS,
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.07, BASE_TOP / 2, 0],
+        pos=[0, 0, BASE_TOP / 2],
     )
-    _add_mesh_geom(spec, base, f"{p}link0", _segment_mesh([0, 0, 0.14], 0.07, (0.075, 0.0)), WHITE)
+    _add_mesh_geom(spec, base, f"{p}link0", _segment_mesh([0, 0, BASE_TOP], 0.07, (0.075, 0.0)), WHITE)
     frames = _link_frames()
-    ends = [frames[i + 1][0] for i in range(6)] + [np.array([0.0, 0.0, FLANGE_D])]
+    # Each link's shell runs to the next joint; link 1's runs down to the base's top, link 7's to the flange.
+    ends = [
+        np.array([0.0, 0.0, BASE_TOP - _DH[0][1]]),
+        *(frames[i][0] for i in range(2, 7)),
+        np.array([0, 0, FLANGE_D]),
+    ]
     body = base
     for i, ((link_pos, link_quat), end) in enumerate(zip(frames, ends, strict=True)):
         name = f"{p}link{i + 1}"
@@ -181,10 +191,11 @@ def add_panda(spec: mujoco.MjSpec, parent: mujoco.MjsBody, pos=(0, 0, 0), prefix
             damping=0.0,
         )
         r_h, half_h = _HOUSING[i]
-        if i == 0:  # link 1 rises from the base: its shell runs down to the base's top
-            end = np.array([0.0, 0.0, -(_DH[0][1] - 0.14)])
-        _add_collision(body, 0.4 * _MASSES[i], type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r_h, half_h, 0])
-        if np.linalg.norm(end) > 1e-6:
+        has_shell = np.linalg.norm(end) > 1e-6  # link 5 has none: joint 6 sits on joint 5's axis
+        # The housing carries the link's mass where it has no shell.
+        housing_mass = 0.4 * _MASSES[i] if has_shell else _MASSES[i]
+        _add_collision(body, housing_mass, type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r_h, half_h, 0])
+        if has_shell:
             _add_collision(
                 body,
                 0.6 * _MASSES[i],
