@@ -24,6 +24,7 @@ MARKERS = {
     "eval directory": "episodes.jsonl",
     "training run": "train_config.json",
     "ablation directory": "ablation.json",
+    "study directory": "study.json",
 }
 LOCK_FILE = ".lock"
 TMP_SUFFIX = ".tmp"  # a file being written; one left behind is an interrupted write (`onevla data check`)

@@ -8,11 +8,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 THIS = Path(__file__).resolve().relative_to(ROOT).as_posix()
-TOP_FOLDERS = r"(?:sim|model|train|eval|tools|assets|onevla|docs|tests|\.ci)"
+TOP_FOLDERS = r"(?:sim|model|train|eval|tools|assets|onevla|docs|tests|studies|\.ci)"
 PATH = re.compile(r"(?<![\w./-])(" + TOP_FOLDERS + r"/(?:[\w-]+/)*[\w-]+\.(?:py|md|png|json|toml))\b")
 BARE = re.compile(r"(?<![\w./-])([\w-]+\.(?:py|md))\b")
 # Files the project writes into its output directories (not files of the repository).
-WRITTEN = {"table.md", "ablation.md"}
+WRITTEN = {"table.md", "ablation.md", "study.md"}
 
 
 def missing_citations(path: str, text: str, tracked: set[str]) -> list[str]:

@@ -32,6 +32,7 @@ VERBS = {
     "view": ("onevla.tools.view", "ViewConfig", "onevla.tools.view:view_main"),
     "demo": ("onevla.tools.demo", "DemoConfig", "onevla.tools.demo:demo_main"),
     "ablate": ("onevla.tools.ablate", "AblateConfig", "onevla.tools.ablate:ablate_main"),
+    "study": ("onevla.tools.study", "StudyConfig", "onevla.tools.study:study_main"),
     "bench": ("onevla.tools.bench", "BenchConfig", "onevla.tools.bench:bench_main"),
     "tokenizer": (
         "onevla.tools.tokenizer_cmd",

@@ -143,12 +143,13 @@ def dotted(values: dict, prefix: str = "") -> dict:
     return flat
 
 
-def _merged(base: dict, top: dict) -> dict:
+def merged(base: dict, top: dict) -> dict:
     """Nested config values `top` over `base`, section by section (as make_config merges a preset)."""
-    merged = dict(base)
+    out = dict(base)
     for key, value in top.items():
-        merged[key] = {**base.get(key, {}), **value} if isinstance(value, dict) else value
-    return merged
+        old = out.get(key)
+        out[key] = merged(old, value) if isinstance(value, dict) and isinstance(old, dict) else value
+    return out
 
 
 @dataclass(frozen=True)
@@ -273,7 +274,7 @@ class TrainConfig:
     def model_config(self) -> OneVLAConfig:
         """The OneVLA config this run trains: the preset's, the recipe's model settings over it, then the
         fields set in `model`. One that does not fit is a ConfigError naming the field."""
-        overrides = _merged(TRAIN_PRESETS[self.preset]["model"], _set_fields(self.model))
+        overrides = merged(TRAIN_PRESETS[self.preset]["model"], _set_fields(self.model))
         try:
             return make_config(self.preset, **overrides)
         except ConfigError as e:

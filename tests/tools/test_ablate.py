@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from onevla.errors import ConfigError
-from onevla.tools.ablate import PLOT_FILE, TABLE_FILE, AblateConfig, ablate, arm_suites, data_suites
+from onevla.tools.ablate import ARMS, PLOT_FILE, TABLE_FILE, AblateConfig, ablate
+from onevla.tools.study import data_suites, trained_suites
 from onevla.train import checkpoint_layout as layout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
@@ -25,7 +26,7 @@ def data(tmp_path_factory):
 def test_each_arm_is_evaluated_on_the_suites_of_the_tasks_it_trains(data):
     suites = data_suites(data)
     assert suites == {"mani": ["bridge"], "navi": ["r2r"]}
-    assert [arm_suites(arm, suites) for arm in ("mani", "navi", "both", "single-stage")] == [
+    assert [trained_suites(ARMS[arm][0], suites) for arm in ("mani", "navi", "both", "single-stage")] == [
         ["bridge"],
         ["r2r"],
         ["bridge", "r2r"],

@@ -1,0 +1,172 @@
+"""`onevla study FILE`: arms of a recipe under one protocol, from a TOML file; equal steps or minutes."""
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+from onevla.errors import ConfigError
+from onevla.tools import study as S
+from onevla.tools.cli import main
+from onevla.train import checkpoint_layout as layout
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+from train_helpers import write_dataset  # tests/train is not a package: imported from its folder
+
+
+@pytest.fixture(scope="module")
+def bridge(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study-data") / "bridge"
+    write_dataset(root, [6] * 4, "mani", seed=0)
+    return str(root)
+
+
+def write_study(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def trained(monkeypatch):
+    """The run directory of every training the test starts (the trainer's `train` called)."""
+    import onevla.train.trainer as trainer
+
+    runs, real_train = [], trainer.train
+    monkeypatch.setattr(
+        trainer, "train", lambda config, **kw: (runs.append(config.out), real_train(config, **kw))[1]
+    )
+    return runs
+
+
+BAD_FILES = {
+    "epochs = 3\nsteps = 2\n[arms.a]\n": "unknown field(s) ['epochs']",
+    "steps = 2\nminutes = 1\n[arms.a]\n": "budget is `steps` or `minutes`",
+    "[arms.a]\n": "budget is `steps` or `minutes`",
+    "steps = 2\n": "at least one arm",
+    "steps = 2\n[arms.a.train]\nsteps = 9\n": "arm a: train sets ['steps'], which the study sets",
+    "steps = 2\n[arms.a.train]\nbatch = 9\n": "arm a, train: unknown field(s) ['batch']",
+    "steps = 2\n[arms.w.train.model.backbone]\nwidth = 3\n": "arm w: unknown model.backbone fields ['width']",
+    "steps = 2\n[arms.a.train.model.head]\nhorizon = 99\n": "horizon = 99 is invalid",
+    "steps = 2\n[arms.k0.acting]\nexecute = 0\n": "arm k0, acting: execute must be in 1..T",
+    "steps = 2\n[arms.a]\n[arms.'a b']\n": "arm name 'a b' must be",
+    "steps = 2\n[eval]\nepisodes = 0\n[arms.a]\n": "episodes must be positive",
+    "steps = 2\n[eval]\nsplit = 'x'\n[arms.a]\n": "[eval]: unknown field(s) ['split']",
+    "steps = [2\n": "is not valid TOML",
+    "steps = '2'\n[arms.a]\n": "steps must be an integer; got '2'",
+    "steps = 2\n[arms.a.train]\nbatch_size = '8'\n": "arm a, train: batch_size must be int; got '8'",
+    "steps = 2\n[arms.a.acting]\nensemble = 1\n": "arm a, acting: ensemble must be bool; got 1",
+    "steps = 2\n[eval]\ngeneralisation = 1\n[arms.a]\n": "generalisation must be true or false",
+    "steps = 2\n[eval]\nprotocol = 'vln-ce'\n[arms.a]\n": "protocol must be one of onevla, simpler",
+    "steps = 2\n[eval]\nsuites = ['bridge', 'bridges']\n[arms.a]\n": "unknown suite 'bridges'",
+}
+
+
+@pytest.mark.parametrize("text", BAD_FILES)
+def test_a_bad_study_file_is_refused_before_any_training_naming_what_is_wrong(
+    text, bridge, tmp_path, trained
+):
+    path = write_study(tmp_path / "bad.toml", f'data = ["{bridge}"]\n' + text)
+    with pytest.raises(ConfigError, match=re.escape(BAD_FILES[text])):
+        S.load_study(path)
+    assert trained == []
+
+
+def test_a_missing_study_file_or_a_study_without_data_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(ConfigError, match="no such file; give a TOML study file"):
+        S.load_study(tmp_path / "none.toml")
+    with pytest.raises(ConfigError, match="data must name the datasets"):
+        S.load_study(write_study(tmp_path / "s.toml", "steps = 2\n[arms.a]\n"))
+    with pytest.raises(SystemExit) as e:  # on the command line: one line, no traceback
+        main(["study", "--file", str(tmp_path / "none.toml")])
+    assert e.value.code == 2 and "Traceback" not in capsys.readouterr().err
+
+
+def test_a_study_trains_each_recipe_once_evaluates_every_arm_and_resumes(bridge, tmp_path, trained):
+    path = write_study(
+        tmp_path / "levers.toml",
+        f"""
+title = "Two levers"
+data = ["{bridge}"]
+steps = 2
+[train]
+batch_size = 8
+[eval]
+episodes = 1
+max_steps = 2
+generalisation = true
+[arms.ref]
+[arms.k1.acting]
+execute = 1
+[arms.no-shift.train]
+augment_px = 0
+""",
+    )
+    out = tmp_path / "out"
+    record = S.run_study(S.load_study(path), out, workers=1)
+    assert [Path(run).parent.name for run in trained] == ["ref", "no-shift"]  # k1 acts on ref's checkpoint
+    assert record["arms"]["k1"]["run"] == record["arms"]["ref"]["run"] == str(out / "ref" / "train")
+    assert {arm: meta["steps"] for arm, meta in record["arms"].items()} == {"ref": 2, "k1": 2, "no-shift": 2}
+    assert record["arms"]["no-shift"]["differs"] == "augment_px=0"
+    assert record["arms"]["k1"]["differs"] == "acting.execute=1"
+    assert {arm: list(results) for arm, results in record["results"].items()} == {
+        arm: ["bridge", "bridge-train-full"] for arm in ("ref", "k1", "no-shift")
+    }
+    k1 = json.loads((out / "k1" / "eval-bridge" / "config.json").read_text())
+    assert k1["checkpoint"]["execute"] == 1 and k1["split"] == "benchmark"
+    full = json.loads((out / "ref" / "eval-bridge-train-full" / "config.json").read_text())
+    assert (full["split"], full["randomization"]) == ("train", "full")
+    rate, lo, hi = record["results"]["ref"]["bridge"]["success_rate"]
+    assert 0 <= lo <= rate <= hi <= 1 and "grasp_rate" in record["results"]["ref"]["bridge"]
+    table = (out / "study.md").read_text()
+    assert table.startswith("**Two levers** (tiny preset, 2 steps each, seed 0; 1 episodes per task)")
+    assert "| Arm | bridge SR | bridge (train full) SR | bridge grasped |" in table
+    rows = [
+        line.split("|")[1].strip()
+        for line in table.splitlines()
+        if line.startswith("| ") and "Arm" not in line
+    ]
+    assert rows == ["ref", "k1", "no-shift"]
+    assert (out / "study.png").stat().st_size > 0
+    assert json.loads((out / "study.json").read_text()) == json.loads(json.dumps(record))
+
+    trained.clear()
+    assert S.run_study(S.load_study(path), out, workers=1) == record  # all done: nothing trains again
+    assert trained == []
+
+
+def test_equal_minutes_plans_each_runs_steps_from_its_own_measured_step_time(
+    bridge, tmp_path, trained, monkeypatch
+):
+    monkeypatch.setattr(S, "CALIBRATION_STEPS", 4)
+    monkeypatch.setattr(S, "CALIBRATION_WARMUP", 2)
+    study = S.Study(title="minutes", data=(bridge,), minutes=0.02, episodes=1, max_steps=2,
+                    train={"batch_size": 4},
+                    arms=(S.Arm("b4"), S.Arm("b8", train={"batch_size": 8})))  # fmt: skip
+    out = tmp_path / "out"
+    record = S.run_study(study, out, workers=1)
+    plan = json.loads((out / S.PLAN_FILE).read_text())
+    assert set(plan) == {"b4", "b8"}
+    for arm in ("b4", "b8"):
+        per_step, steps = plan[arm]["seconds_per_step"], plan[arm]["steps"]
+        assert per_step > 0 and steps == max(1, round(0.02 * 60 / per_step))
+        assert record["arms"][arm]["steps"] == steps
+        assert layout.read_train_state(layout.last_checkpoint(out / arm / "train"))["step"] == steps
+        assert not (out / arm / "calibration").exists()
+    calibrations = [Path(run).name for run in trained if Path(run).name == "calibration"]
+    assert len(calibrations) == 2
+
+    def no_calibration(*args):
+        raise AssertionError("a planned study must not calibrate again")
+
+    monkeypatch.setattr(S, "seconds_per_step", no_calibration)
+    assert S.run_study(study, out, workers=1)["arms"] == record["arms"]  # the plan is kept
+
+
+@pytest.mark.parametrize(
+    "path", sorted((Path(__file__).parents[2] / "studies").glob("*.toml")), ids=lambda p: p.name
+)
+def test_the_shipped_study_files_are_valid_studies(path):
+    study = S.load_study(path)
+    assert study.arms and study.title and study.data and study.protocol == "simpler"
