@@ -15,7 +15,9 @@ WEIGHTS = ("ema", "raw")
 class PolicyConfig:
     """How a checkpoint is turned into actions. Checked here; `execute` also against the model's horizon."""
 
-    execute: int = 2  # k: actions run from each chunk before replanning, 1..T (ignored with ensemble)
+    # k: actions run from each chunk before replanning, 1..T (ignored with ensemble). 1: replan at every step,
+    # which doubled the tiny model's Bridge success against 2 (docs/experiments.md, the acting study)
+    execute: int = 1
     ensemble: bool = False  # ACT temporal ensembling: replan every step, average the overlapping chunks
     ensemble_decay: float = 0.1  # m >= 0: chunk i (0 = oldest covering the step) weighs exp(-m * i)
     binarize_gripper: bool = True  # manipulation: gripper -> -1 (closed) / +1 (open) by sign (0 -> open)

@@ -42,7 +42,7 @@ class AblateConfig:
     seed: int = 0  # the training seed of every arm
     episodes: int = 24  # closed-loop episodes per task (Bridge: of the benchmark; navigation: val_unseen)
     max_steps: int | None = None  # evaluation episode cap; None: each suite's protocol
-    execute: int = 2  # actions executed from each predicted chunk
+    execute: int = 1  # actions executed from each predicted chunk (1: replan at every step)
     denoise_steps: int = 5  # Euler steps of the flow-matching head per chunk
     workers: int = 2  # evaluation processes
 

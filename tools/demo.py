@@ -48,7 +48,7 @@ class DemoConfig:
     eval_episodes: int = 24  # episodes per task for the trained checkpoint (Bridge: of the benchmark)
     baseline_episodes: int = 8  # per task for the blind, expert and random rows
     state_dropout: float = 0.0  # training: per-sample probability the state token is blanked
-    execute: int = 2  # actions executed from each predicted chunk of 5
+    execute: int = 1  # actions executed from each predicted chunk of 5 (1: replan at every step)
     denoise_steps: int = 5  # evaluation: Euler steps of the flow-matching head per chunk (the model's: 10)
     protocol: str = "simpler"  # Bridge's evaluation protocol: simpler (comparable with SimplerEnv) | onevla
     max_steps: int | None = None  # evaluation episode cap; None: each task's under its protocol

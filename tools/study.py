@@ -59,7 +59,7 @@ from onevla.sim.registry import get_suite
 CALIBRATION_STEPS = 30
 CALIBRATION_WARMUP = 10  # steps of the calibration run not timed (model build, first batches)
 PLAN_FILE = "plan.json"
-ACTING = {"execute": 2, "num_steps": 5}  # the demo's acting, under a study's own [acting]
+ACTING = {"execute": 1, "num_steps": 5}  # the demo's acting, under a study's own [acting]
 # TrainConfig fields a study sets itself (its data, budget, seed and directories), not an arm's `train`
 STUDY_OWNED = ("data", "out", "steps", "seed", "resume", "extend_steps")
 EVAL_FIELDS = ("episodes", "protocol", "max_steps", "generalisation", "suites")

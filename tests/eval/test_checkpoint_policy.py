@@ -150,7 +150,7 @@ def test_info_is_json_and_names_checkpoint_step_weights_and_stats(policy):
     info = json.loads(json.dumps(policy.info()))
     assert info["step"] == 2 and info["weights"] == layout.EMA_FILE and info["policy"] == "checkpoint"
     assert info["normalizer"] == policy.model.processor.normalizer.fingerprint()
-    assert info["config"]["execute"] == 2 and Path(info["checkpoint"]).name == "step-0000002"
+    assert info["config"]["execute"] == 1 and Path(info["checkpoint"]).name == "step-0000002"
 
 
 def test_make_policy_builds_checkpoint_and_blind_policies(run):

@@ -325,7 +325,7 @@ def test_rerun_with_other_policy_settings_or_a_replaced_checkpoint_is_refused(tm
     more = evaluate(dataclasses.replace(config, episodes=2))  # the same policy: resumes
     assert more["tasks"][TASK]["episodes"] == 2
     before = (tmp_path / "ev" / "episodes.jsonl").read_text()
-    with pytest.raises(ConfigError, match=r"config: .*'execute': 2.*'execute': 3"):
+    with pytest.raises(ConfigError, match=r"config: .*'execute': 1.*'execute': 3"):
         evaluate(dataclasses.replace(config, checkpoint=PolicyConfig(execute=3)))
     ema = run / "checkpoints" / "step-0000002" / "ema.safetensors"  # the run replaced at the same path
     weights = load_file(ema)
@@ -335,7 +335,7 @@ def test_rerun_with_other_policy_settings_or_a_replaced_checkpoint_is_refused(tm
     with pytest.raises(ConfigError, match="weights_sha256"):
         evaluate(config)
     assert (tmp_path / "ev" / "episodes.jsonl").read_text() == before
-    assert json.loads((tmp_path / "ev" / "config.json").read_text())["checkpoint"]["execute"] == 2
+    assert json.loads((tmp_path / "ev" / "config.json").read_text())["checkpoint"]["execute"] == 1
 
 
 def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path, tiny_run):

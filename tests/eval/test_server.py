@@ -81,7 +81,7 @@ def test_openpi_client_reads_the_metadata_and_gets_the_in_process_actions(server
     assert meta["protocol"] == wire.PROTOCOL and meta["action"]["names"] == list(C.ACTION_NAMES)
     assert meta["image_size"] == MODEL_SIZE and meta["cameras"][C.TASK_MANI] == [C.CAM_THIRD_PERSON]
     assert (
-        meta["horizon"] == 5 and meta["execute"] == 2 and meta["identity"]["weights"] == "model.safetensors"
+        meta["horizon"] == 5 and meta["execute"] == 1 and meta["identity"]["weights"] == "model.safetensors"
     )
     assert client.infer({"reset": {"seed": 7}})["reset"] == {"seed": 7}
     observations = [_obs(seed=i) for i in range(3)]

@@ -97,24 +97,24 @@ episodes = 1
 max_steps = 2
 generalisation = true
 [arms.ref]
-[arms.k1.acting]
-execute = 1
+[arms.k2.acting]
+execute = 2
 [arms.no-shift.train]
 augment_px = 0
 """,
     )
     out = tmp_path / "out"
     record = S.run_study(S.load_study(path), out, workers=1)
-    assert [Path(run).parent.name for run in trained] == ["ref", "no-shift"]  # k1 acts on ref's checkpoint
-    assert record["arms"]["k1"]["run"] == record["arms"]["ref"]["run"] == str(out / "ref" / "train")
-    assert {arm: meta["steps"] for arm, meta in record["arms"].items()} == {"ref": 2, "k1": 2, "no-shift": 2}
+    assert [Path(run).parent.name for run in trained] == ["ref", "no-shift"]  # k2 acts on ref's checkpoint
+    assert record["arms"]["k2"]["run"] == record["arms"]["ref"]["run"] == str(out / "ref" / "train")
+    assert {arm: meta["steps"] for arm, meta in record["arms"].items()} == {"ref": 2, "k2": 2, "no-shift": 2}
     assert record["arms"]["no-shift"]["differs"] == "augment_px=0"
-    assert record["arms"]["k1"]["differs"] == "acting.execute=1"
+    assert record["arms"]["k2"]["differs"] == "acting.execute=2"
     assert {arm: list(results) for arm, results in record["results"].items()} == {
-        arm: ["bridge", "bridge-train-full"] for arm in ("ref", "k1", "no-shift")
+        arm: ["bridge", "bridge-train-full"] for arm in ("ref", "k2", "no-shift")
     }
-    k1 = json.loads((out / "k1" / "eval-bridge" / "config.json").read_text())
-    assert k1["checkpoint"]["execute"] == 1 and k1["split"] == "benchmark"
+    k2 = json.loads((out / "k2" / "eval-bridge" / "config.json").read_text())
+    assert k2["checkpoint"]["execute"] == 2 and k2["split"] == "benchmark"
     full = json.loads((out / "ref" / "eval-bridge-train-full" / "config.json").read_text())
     assert (full["split"], full["randomization"]) == ("train", "full")
     rate, lo, hi = record["results"]["ref"]["bridge"]["success_rate"]
@@ -127,7 +127,7 @@ augment_px = 0
         for line in table.splitlines()
         if line.startswith("| ") and "Arm" not in line
     ]
-    assert rows == ["ref", "k1", "no-shift"]
+    assert rows == ["ref", "k2", "no-shift"]
     assert (out / "study.png").stat().st_size > 0
     assert json.loads((out / "study.json").read_text()) == json.loads(json.dumps(record))
 
