@@ -290,10 +290,15 @@ def planned_steps(study: Study, config, run: Path, plan: dict, plan_path: Path) 
     if study.steps is not None:
         return study.steps
     key = run.parent.name
+    if key in plan and plan[key]["minutes"] != study.minutes:
+        raise ConfigError(
+            f"{plan_path.parent} was planned for {plan[key]['minutes']:g} minutes per arm and the study now "
+            f"gives {study.minutes:g}: give another --out (its runs trained to that plan)"
+        )
     if key not in plan:
         print(f"study: calibrating {key}'s seconds per step ({CALIBRATION_STEPS} steps)", flush=True)
         per_step = seconds_per_step(config, run.parent / "calibration")
-        plan[key] = {"seconds_per_step": round(per_step, 4),
+        plan[key] = {"minutes": study.minutes, "seconds_per_step": round(per_step, 4),
                      "steps": max(1, round(study.minutes * 60 / per_step))}  # fmt: skip
         outdir.write_atomic(plan_path, json.dumps(plan, indent=1) + "\n")
     return plan[key]["steps"]

@@ -1,5 +1,6 @@
 """`onevla study FILE`: arms of a recipe under one protocol, from a TOML file; equal steps or minutes."""
 
+import dataclasses
 import json
 import re
 import sys
@@ -162,6 +163,8 @@ def test_equal_minutes_plans_each_runs_steps_from_its_own_measured_step_time(
 
     monkeypatch.setattr(S, "seconds_per_step", no_calibration)
     assert S.run_study(study, out, workers=1)["arms"] == record["arms"]  # the plan is kept
+    with pytest.raises(ConfigError, match=r"planned for 0\.02 minutes per arm and the study now gives 0\.5"):
+        S.run_study(dataclasses.replace(study, minutes=0.5), out, workers=1)
 
 
 @pytest.mark.parametrize(
