@@ -107,9 +107,16 @@ class Study:
             wrong = not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool)
             if value is not None and wrong:
                 raise ConfigError(f"{name} must be {TYPE_NAMES[kind]}; got {value!r}")
-        for name in ("data", "suites"):
-            if not all(isinstance(v, str) for v in getattr(self, name)):
-                raise ConfigError(f"{name} must be a list of strings; got {getattr(self, name)!r}")
+        lists = {"data": self.data, "suites": self.suites}
+        lists.update({f"arms.{a.name}.data": a.data for a in self.arms})
+        for name, value in lists.items():
+            if not isinstance(value, tuple) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"{name} must be a list of strings; got {value!r}")
+        tables = {"train": self.train, "acting": self.acting}
+        tables.update({f"arms.{a.name}.{k}": getattr(a, k) for a in self.arms for k in ("train", "acting")})
+        for name, value in tables.items():
+            if not isinstance(value, dict):
+                raise ConfigError(f"{name} must be a table of fields ([{name}]); got {value!r}")
         if not self.data and not all(arm.data for arm in self.arms):
             raise ConfigError("data must name the datasets to train on (or every arm its own)")
         if not self.arms:
@@ -255,7 +262,8 @@ def trained_suites(tasks: str | None, suites: dict[str, list[str]]) -> list[str]
 
 def _training_key(config) -> str:
     """What makes two arms' runs the same run: every setting but the directory."""
-    return json.dumps(dataclasses.asdict(dataclasses.replace(config, out="")), sort_keys=True, default=str)
+    settings = {k: v for k, v in dataclasses.asdict(config).items() if k != "out"}
+    return json.dumps(settings, sort_keys=True, default=str)
 
 
 def differs(arm: Arm) -> str:
