@@ -384,11 +384,11 @@ def run_study(study: Study, out: str | Path, workers: int = 2, stem: str = "stud
     return record
 
 
-def _cell(rates: dict | None, key: str, interval: bool = True) -> str:
+def _cell(rates: dict | None, key: str) -> str:
     if rates is None or key not in rates:
         return "-"
     rate, lo, hi = rates[key]
-    return f"{100 * rate:.1f} [{100 * lo:.0f}-{100 * hi:.0f}]" if interval else f"{100 * rate:.1f}"
+    return f"{100 * rate:.1f} [{100 * lo:.0f}-{100 * hi:.0f}]"
 
 
 def _label(key: str) -> str:
@@ -401,9 +401,9 @@ def study_table(study: Study, record: dict, note: str = "") -> str:
     steps, training minutes and what the arm changes."""
     results = record["results"]
     keys = list(dict.fromkeys(k for per_arm in results.values() for k in per_arm))
-    columns = [(k, "success_rate", True, f"{_label(k)} SR") for k in keys]
+    columns = [(k, "success_rate", f"{_label(k)} SR") for k in keys]
     for metric, name in (("oracle_success_rate", "OSR"), ("grasp_rate", "grasped")):
-        columns += [(k, metric, True, f"{_label(k)} {name}") for k in keys
+        columns += [(k, metric, f"{_label(k)} {name}") for k in keys
                     if any(metric in per_arm.get(k, {}) for per_arm in results.values())]  # fmt: skip
     budget = f"{study.steps} steps each" if study.steps else f"{study.minutes:g} training minutes each"
     preset = study.train.get("preset", "tiny")
@@ -412,12 +412,12 @@ def study_table(study: Study, record: dict, note: str = "") -> str:
         f"**{study.title}** ({preset} preset, {budget}, seed {study.seed}; {study.episodes} episodes per "
         f"task{protocol})",
         "",
-        "| Arm | " + " | ".join(label for *_, label in columns) + " | steps | minutes | changes |",
+        "| Arm | " + " | ".join(label for _, _, label in columns) + " | steps | minutes | changes |",
         "|---|" + "---|" * (len(columns) + 3),
     ]
     for arm, per_eval in results.items():
         meta = record["arms"][arm]
-        cells = [_cell(per_eval.get(k), metric, interval) for k, metric, interval, _ in columns]
+        cells = [_cell(per_eval.get(k), metric) for k, metric, _ in columns]
         cells += [str(meta["steps"]), f"{meta['minutes']:.1f}", meta["differs"]]
         rows.append(f"| {arm} | " + " | ".join(cells) + " |")
     legend = (
