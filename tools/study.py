@@ -34,9 +34,12 @@ minutes), OUT/study.png the success as bars, OUT/study.json both with the study.
 
 Equal minutes: the seconds per step of each run's own recipe are measured on this machine by a short
 calibration run (CALIBRATION_STEPS steps through the same curriculum, the first CALIBRATION_WARMUP not
-counted), and its steps set to minutes * 60 / that. The planned steps are kept in OUT/plan.json, so a
-resumed study trains what it planned. Calibrate on idle cores: a job beside it skews the plan (the table's
-minutes column shows what each arm really got).
+counted), every run of the study in one phase before any trains, the first run timed again at its end; a
+run gets minutes * 60 / the first run's seconds per step, times the ratio of the two step times measured
+side by side (this machine's speed drifts by a third between hours: 1.5 and 2.3 s for the same recipe).
+The planned steps are kept in OUT/plan.json, so a resumed study trains what it planned; an arm added
+later is timed beside the first planned run again and scaled to its steps. Calibrate on idle cores: a job
+beside it skews the plan (the table's minutes column shows what each arm really got).
 
 Everything resumes: rerunning the command after a kill, or with more arms, trains and evaluates only what
 is not done. `onevla ablate` is the study of the paper's two ablations, with its arms fixed.
@@ -293,23 +296,39 @@ def seconds_per_step(config, scratch: Path) -> float:
     return (seconds[CALIBRATION_STEPS] - seconds[CALIBRATION_WARMUP]) / timed
 
 
-def planned_steps(study: Study, config, run: Path, plan: dict, plan_path: Path) -> int:
-    """The steps run `run` trains: the study's, or (equal minutes) the plan's, calibrated once."""
+def planned_steps(study: Study, configs: dict, plan: dict, plan_path: Path, scratch: Path) -> dict[str, int]:
+    """The steps each run trains (`configs`: run key -> its TrainConfig): the study's, or at equal minutes the
+    plan's. The runs not planned yet are timed in one calibration phase, side by side with a reference (the
+    machine's speed drifts by a third between hours, so step times taken hours apart are not comparable):
+    the first run already planned, else the first new one, timed before and after them. The reference keeps
+    its steps (new: minutes * 60 / its seconds per step) and each new run gets them times the reference's
+    seconds per step / its own."""
     if study.steps is not None:
-        return study.steps
-    key = run.parent.name
-    if key in plan and plan[key]["minutes"] != study.minutes:
-        raise ConfigError(
-            f"{plan_path.parent} was planned for {plan[key]['minutes']:g} minutes per arm and the study now "
-            f"gives {study.minutes:g}: give another --out (its runs trained to that plan)"
-        )
-    if key not in plan:
-        print(f"study: calibrating {key}'s seconds per step ({CALIBRATION_STEPS} steps)", flush=True)
-        per_step = seconds_per_step(config, run.parent / "calibration")
-        plan[key] = {"minutes": study.minutes, "seconds_per_step": round(per_step, 4),
-                     "steps": max(1, round(study.minutes * 60 / per_step))}  # fmt: skip
+        return {key: study.steps for key in configs}
+    for key in configs:
+        if key in plan and plan[key]["minutes"] != study.minutes:
+            raise ConfigError(
+                f"{plan_path.parent} was planned for {plan[key]['minutes']:g} minutes per arm and the study "
+                f"now gives {study.minutes:g}: give another --out (its runs trained to that plan)"
+            )
+    new = [key for key in configs if key not in plan]
+    if new:
+        reference = next((key for key in configs if key in plan), new[0])
+        order = [reference, *(key for key in new if key != reference)]
+        order += [reference] if len(order) > 1 else []
+        timed: dict[str, list[float]] = {}
+        for key in order:
+            print(f"study: calibrating {key}'s seconds per step ({CALIBRATION_STEPS} steps)", flush=True)
+            timed.setdefault(key, []).append(seconds_per_step(configs[key], scratch))
+        per_step = {key: sum(times) / len(times) for key, times in timed.items()}
+        budget = plan[reference]["steps"] if reference in plan else study.minutes * 60 / per_step[reference]
+        for key in new:
+            plan[key] = {"minutes": study.minutes, "seconds_per_step": round(per_step[key], 4),
+                         "steps": max(1, round(budget * per_step[reference] / per_step[key])),
+                         "timed_beside": reference,
+                         "reference_seconds_per_step": round(per_step[reference], 4)}  # fmt: skip
         outdir.write_atomic(plan_path, json.dumps(plan, indent=1) + "\n")
-    return plan[key]["steps"]
+    return {key: plan[key]["steps"] for key in configs}
 
 
 def suite_rates(summary: dict) -> dict:
@@ -343,9 +362,17 @@ def evaluations(study: Study, arm: Arm, tasks: str | None) -> list[tuple[str, st
     return out
 
 
-def run_study(study: Study, out: str | Path, workers: int = 2, stem: str = "study", note: str = "") -> dict:
-    """Train and evaluate every arm not yet done; write OUT/<stem>.md, .png and .json; return the record
-    ({"arms": each arm's run, steps and minutes, "results": arm -> evaluation -> rates})."""
+def run_study(
+    study: Study,
+    out: str | Path,
+    workers: int = 2,
+    stem: str = "study",
+    note: str = "",
+    only: tuple[str, ...] = (),
+) -> dict:
+    """Train and evaluate every arm (of `only` when it names some) not yet done; write OUT/<stem>.md, .png and
+    .json; return the record ({"arms": each arm's run, steps and minutes, "results": arm -> evaluation ->
+    rates}). At equal minutes every arm is planned at the first call, `only` or not."""
     from onevla.eval.evaluate import EvalConfig, evaluate
     from onevla.train import checkpoint_layout as layout
     from onevla.train.trainer import train_to_end
@@ -356,10 +383,14 @@ def run_study(study: Study, out: str | Path, workers: int = 2, stem: str = "stud
     configs = {arm.name: train_config(study, arm, out / arm.name / "train", steps=1) for arm in study.arms}
     judged = {arm.name: evaluations(study, arm, configs[arm.name].tasks) for arm in study.arms}
     runs: dict[str, Path] = {}  # training key -> the run of the first arm that trains so
-    record: dict = {"study": dataclasses.asdict(study), "arms": {}, "results": {}}
     for arm in study.arms:
-        run = runs.setdefault(_training_key(configs[arm.name]), out / arm.name / "train")
-        steps = planned_steps(study, configs[arm.name], run, plan, plan_path)
+        runs.setdefault(_training_key(configs[arm.name]), out / arm.name / "train")
+    run_of = {arm.name: runs[_training_key(configs[arm.name])] for arm in study.arms}
+    first = {run.parent.name: configs[run.parent.name] for run in runs.values()}
+    steps_of = planned_steps(study, first, plan, plan_path, out / "calibration")
+    record: dict = {"study": dataclasses.asdict(study), "arms": {}, "results": {}}
+    for arm in (a for a in study.arms if not only or a.name in only):
+        run, steps = run_of[arm.name], steps_of[run_of[arm.name].parent.name]
         config = dataclasses.replace(configs[arm.name], out=str(run), steps=steps)
         print(f"\nstudy: arm {arm.name}: {steps} steps in {run} (skipped when done)", flush=True)
         train_to_end(config)
@@ -473,12 +504,10 @@ class StudyConfig:
 
 def study_main(config: StudyConfig) -> None:
     study = load_study(config.file)
-    if config.arms:
-        names = [arm.name for arm in study.arms]
-        unknown = [a for a in config.arms if a not in names]
-        if unknown:
-            raise ConfigError(f"arms {unknown} are not in {config.file}; its arms: {', '.join(names)}")
-        study = dataclasses.replace(study, arms=tuple(a for a in study.arms if a.name in config.arms))
+    names = [arm.name for arm in study.arms]
+    unknown = [a for a in config.arms if a not in names]
+    if unknown:
+        raise ConfigError(f"arms {unknown} are not in {config.file}; its arms: {', '.join(names)}")
     out = config.out or f"runs/study/{Path(config.file).stem}"
     outdir.check_kind(out, "study directory")
-    run_study(study, out, config.workers)
+    run_study(study, out, config.workers, only=config.arms)

@@ -5,6 +5,7 @@ import json
 import re
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -140,7 +141,7 @@ augment_px = 0
     assert trained == []
 
 
-def test_equal_minutes_plans_each_runs_steps_from_its_own_measured_step_time(
+def test_equal_minutes_plans_every_arm_side_by_side_before_training_any(
     bridge, tmp_path, trained, monkeypatch
 ):
     monkeypatch.setattr(S, "CALIBRATION_STEPS", 4)
@@ -149,25 +150,51 @@ def test_equal_minutes_plans_each_runs_steps_from_its_own_measured_step_time(
                     train={"batch_size": 4},
                     arms=(S.Arm("b4"), S.Arm("b8", train={"batch_size": 8})))  # fmt: skip
     out = tmp_path / "out"
-    record = S.run_study(study, out, workers=1)
+    assert set(S.run_study(study, out, workers=1, only=("b8",))["arms"]) == {"b8"}
+    assert [Path(run).name for run in trained] == ["calibration"] * 3 + ["train"]  # b4, b8, b4; then b8
+    assert str(out / "b4" / "train") not in trained and not (out / "calibration").exists()
     plan = json.loads((out / S.PLAN_FILE).read_text())
     assert set(plan) == {"b4", "b8"}
-    for arm in ("b4", "b8"):
-        per_step, steps = plan[arm]["seconds_per_step"], plan[arm]["steps"]
-        assert per_step > 0 and steps == max(1, round(0.02 * 60 / per_step))
-        assert record["arms"][arm]["steps"] == steps
-        assert layout.read_train_state(layout.last_checkpoint(out / arm / "train"))["step"] == steps
-        assert not (out / arm / "calibration").exists()
-    calibrations = [Path(run).name for run in trained if Path(run).name == "calibration"]
-    assert len(calibrations) == 2
 
     def no_calibration(*args):
         raise AssertionError("a planned study must not calibrate again")
 
     monkeypatch.setattr(S, "seconds_per_step", no_calibration)
+    record = S.run_study(study, out, workers=1)  # b4 now, to the plan made beside b8
+    for arm in ("b4", "b8"):
+        per_step, steps = plan[arm]["seconds_per_step"], plan[arm]["steps"]
+        assert per_step > 0 and abs(steps - max(1, 0.02 * 60 / per_step)) <= 1  # the plan's rounding
+        assert plan[arm]["timed_beside"] == "b4"
+        assert record["arms"][arm]["steps"] == steps
+        assert layout.read_train_state(layout.last_checkpoint(out / arm / "train"))["step"] == steps
     assert S.run_study(study, out, workers=1)["arms"] == record["arms"]  # the plan is kept
     with pytest.raises(ConfigError, match=r"planned for 0\.02 minutes per arm and the study now gives 0\.5"):
         S.run_study(dataclasses.replace(study, minutes=0.5), out, workers=1)
+
+
+def test_equal_minutes_times_an_added_arm_beside_the_planned_reference_and_scales_to_its_steps(
+    tmp_path, monkeypatch
+):
+    cost = {"b4": 0.3, "b8": 0.6, "b16": 1.2}  # seconds per step at the first hour's speed
+    speed, timed = [1.0], []
+
+    def seconds_per_step(config, scratch):
+        arm = Path(config.out).parent.name
+        timed.append(arm)
+        return cost[arm] * speed[0]
+
+    monkeypatch.setattr(S, "seconds_per_step", seconds_per_step)
+    configs = {arm: SimpleNamespace(out=str(tmp_path / arm / "train")) for arm in cost}
+    study = S.Study(title="minutes", data=("runs/x",), minutes=0.02, arms=(S.Arm("b4"),))
+    plan, path = {}, tmp_path / S.PLAN_FILE
+    first = {arm: configs[arm] for arm in ("b4", "b8")}
+    assert S.planned_steps(study, first, plan, path, tmp_path / "cal") == {"b4": 4, "b8": 2}
+    assert timed == ["b4", "b8", "b4"]
+
+    speed[0], timed[:] = 0.5, []  # a later hour, twice as fast: 1.2 s would buy b16 two steps
+    assert S.planned_steps(study, configs, plan, path, tmp_path / "cal") == {"b4": 4, "b8": 2, "b16": 1}
+    assert timed == ["b4", "b16", "b4"]
+    assert json.loads(path.read_text()) == plan and plan["b16"]["timed_beside"] == "b4"
 
 
 @pytest.mark.parametrize(
