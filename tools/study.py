@@ -263,9 +263,14 @@ def trained_suites(tasks: str | None, suites: dict[str, list[str]]) -> list[str]
     return [s for task in wanted for s in suites.get(task, [])]
 
 
-def _training_key(config) -> str:
-    """What makes two arms' runs the same run: every setting but the directory."""
-    settings = {k: v for k, v in dataclasses.asdict(config).items() if k != "out"}
+# TrainConfig fields that change no step's arithmetic: runs differing only in these cost the same per step.
+STEP_FREE = ("lr_language_model", "lr_merger", "lr_vision", "lr_head", "weight_decay", "warmup_steps",
+             "min_lr_ratio")  # fmt: skip
+
+
+def _training_key(config, leave: tuple[str, ...] = ()) -> str:
+    """What makes two arms' runs the same run: every setting but the directory (and those in `leave`)."""
+    settings = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("out", *leave)}
     return json.dumps(settings, sort_keys=True, default=str)
 
 
@@ -312,22 +317,28 @@ def planned_steps(study: Study, configs: dict, plan: dict, plan_path: Path, scra
                 f"now gives {study.minutes:g}: give another --out (its runs trained to that plan)"
             )
     new = [key for key in configs if key not in plan]
-    if new:
-        reference = next((key for key in configs if key in plan), new[0])
-        order = [reference, *(key for key in new if key != reference)]
-        order += [reference] if len(order) > 1 else []
-        timed: dict[str, list[float]] = {}
-        for key in order:
+    if not new:
+        return {key: plan[key]["steps"] for key in configs}
+    reference = next((key for key in configs if key in plan), new[0])
+    # A run that changes only STEP_FREE settings costs the reference's step: it is not timed (two timings of
+    # one recipe differ by up to 15 % here) and gets the reference's steps.
+    cost = {key: _training_key(config, leave=STEP_FREE) for key, config in configs.items()}
+    timed = [key for key in new if cost[key] != cost[reference]]
+    per_step = {reference: plan[reference]["seconds_per_step"]} if reference in plan else {}
+    if timed or reference not in plan:
+        times: dict[str, list[float]] = {}
+        for key in [reference, *timed, *([reference] if timed else [])]:
             print(f"study: calibrating {key}'s seconds per step ({CALIBRATION_STEPS} steps)", flush=True)
-            timed.setdefault(key, []).append(seconds_per_step(configs[key], scratch))
-        per_step = {key: sum(times) / len(times) for key, times in timed.items()}
-        budget = plan[reference]["steps"] if reference in plan else study.minutes * 60 / per_step[reference]
-        for key in new:
-            plan[key] = {"minutes": study.minutes, "seconds_per_step": round(per_step[key], 4),
-                         "steps": max(1, round(budget * per_step[reference] / per_step[key])),
-                         "timed_beside": reference,
-                         "reference_seconds_per_step": round(per_step[reference], 4)}  # fmt: skip
-        outdir.write_atomic(plan_path, json.dumps(plan, indent=1) + "\n")
+            times.setdefault(key, []).append(seconds_per_step(configs[key], scratch))
+        per_step = {key: sum(values) / len(values) for key, values in times.items()}
+    per_step.update({key: per_step[reference] for key in new if key not in timed})
+    budget = plan[reference]["steps"] if reference in plan else study.minutes * 60 / per_step[reference]
+    for key in new:
+        plan[key] = {"minutes": study.minutes, "seconds_per_step": round(per_step[key], 4),
+                     "steps": max(1, round(budget * per_step[reference] / per_step[key])),
+                     "timed_beside": reference,
+                     "reference_seconds_per_step": round(per_step[reference], 4)}  # fmt: skip
+    outdir.write_atomic(plan_path, json.dumps(plan, indent=1) + "\n")
     return {key: plan[key]["steps"] for key in configs}
 
 

@@ -5,7 +5,6 @@ import json
 import re
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 
@@ -184,15 +183,19 @@ def test_equal_minutes_times_an_added_arm_beside_the_planned_reference_and_scale
         return cost[arm] * speed[0]
 
     monkeypatch.setattr(S, "seconds_per_step", seconds_per_step)
-    configs = {arm: SimpleNamespace(out=str(tmp_path / arm / "train")) for arm in cost}
-    study = S.Study(title="minutes", data=("runs/x",), minutes=0.02, arms=(S.Arm("b4"),))
+    study = S.Study(title="minutes", data=("runs/x",), minutes=0.02, train={"batch_size": 4},
+                    arms=(S.Arm("b4"),))  # fmt: skip
+    arms = [S.Arm("b4"), S.Arm("b8", train={"batch_size": 8}), S.Arm("lr-2x", train={"lr_head": 2e-3}),
+            S.Arm("b16", train={"batch_size": 16})]  # fmt: skip
+    configs = {arm.name: S.train_config(study, arm, tmp_path / arm.name / "train", steps=1) for arm in arms}
     plan, path = {}, tmp_path / S.PLAN_FILE
-    first = {arm: configs[arm] for arm in ("b4", "b8")}
-    assert S.planned_steps(study, first, plan, path, tmp_path / "cal") == {"b4": 4, "b8": 2}
-    assert timed == ["b4", "b8", "b4"]
+    first = {arm: configs[arm] for arm in ("b4", "b8", "lr-2x")}
+    assert S.planned_steps(study, first, plan, path, tmp_path / "cal") == {"b4": 4, "b8": 2, "lr-2x": 4}
+    assert timed == ["b4", "b8", "b4"]  # a learning rate costs no step: lr-2x is not timed
 
     speed[0], timed[:] = 0.5, []  # a later hour, twice as fast: 1.2 s would buy b16 two steps
-    assert S.planned_steps(study, configs, plan, path, tmp_path / "cal") == {"b4": 4, "b8": 2, "b16": 1}
+    steps = S.planned_steps(study, configs, plan, path, tmp_path / "cal")
+    assert steps == {"b4": 4, "b8": 2, "lr-2x": 4, "b16": 1}
     assert timed == ["b4", "b16", "b4"]
     assert json.loads(path.read_text()) == plan and plan["b16"]["timed_beside"] == "b4"
 
