@@ -37,9 +37,11 @@ calibration run (CALIBRATION_STEPS steps through the same curriculum, the first 
 counted), every run of the study in one phase before any trains, the first run timed again at its end; a
 run gets minutes * 60 / the first run's seconds per step, times the ratio of the two step times measured
 side by side (this machine's speed drifts by a third between hours: 1.5 and 2.3 s for the same recipe).
-The planned steps are kept in OUT/plan.json, so a resumed study trains what it planned; an arm added
-later is timed beside the first planned run again and scaled to its steps. Calibrate on idle cores: a job
-beside it skews the plan (the table's minutes column shows what each arm really got).
+A run that differs from the first only in STEP_FREE settings (learning rates, warm-up, ...) is not timed:
+it gets the first run's steps. The planned steps are kept in OUT/plan.json, so a resumed study trains
+what it planned; an arm added later is timed beside the first planned run again and scaled to its steps.
+Calibrate on idle cores: a job beside it skews the plan (the table's minutes column shows what each arm
+really got).
 
 Everything resumes: rerunning the command after a kill, or with more arms, trains and evaluates only what
 is not done. `onevla ablate` is the study of the paper's two ablations, with its arms fixed.
