@@ -396,9 +396,8 @@ def run_study(
     configs = {arm.name: train_config(study, arm, out / arm.name / "train", steps=1) for arm in study.arms}
     judged = {arm.name: evaluations(study, arm, configs[arm.name].tasks) for arm in study.arms}
     runs: dict[str, Path] = {}  # training key -> the run of the first arm that trains so
-    for arm in study.arms:
-        runs.setdefault(_training_key(configs[arm.name]), out / arm.name / "train")
-    run_of = {arm.name: runs[_training_key(configs[arm.name])] for arm in study.arms}
+    run_of = {arm.name: runs.setdefault(_training_key(configs[arm.name]), out / arm.name / "train")
+              for arm in study.arms}  # fmt: skip
     first = {run.parent.name: configs[run.parent.name] for run in runs.values()}
     steps_of = planned_steps(study, first, plan, plan_path, out / "calibration")
     record: dict = {"study": dataclasses.asdict(study), "arms": {}, "results": {}}
