@@ -138,7 +138,8 @@ class CheckpointPolicy:
     smoothly. Averaging is on the raw (unclipped) outputs, before post-processing.
 
     Exposed for tests and tools: `texts` (chain of thought per model call of the episode), `call_steps` (the
-    step of each model call), `history_steps` (the history frame indices of the last Sample built).
+    step of each model call), `history_steps` (the history frame indices of the last Sample built),
+    `last_raw` (the raw model action (11,) behind the last `act`, before post-processing).
     """
 
     def __init__(self, spec: str | Path, config: PolicyConfig = PolicyConfig()):
@@ -194,6 +195,7 @@ class CheckpointPolicy:
         self.texts: list[str] = []
         self.call_steps: list[int] = []
         self.history_steps: list[int] = []
+        self.last_raw: np.ndarray | None = None
 
     def act(self, obs: dict) -> np.ndarray:
         """The next unified action (11,) float32 for the env observation `obs`."""
@@ -210,6 +212,7 @@ class CheckpointPolicy:
             if not self._queue:
                 self._queue.extend(self._predict(obs)[: self.config.execute])
             raw = self._queue.popleft()
+        self.last_raw = raw
         if task == C.TASK_NAVI:
             self._frames.append(np.asarray(obs[C.OBS_IMAGES][self.model.config.nav_cameras[0]]))
         self._step += 1

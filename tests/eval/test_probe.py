@@ -10,7 +10,7 @@ import pytest
 from onevla.errors import ConfigError
 from onevla.eval.probe import ProbeConfig, fit_first_action, probe
 from onevla.sim import contracts as C
-from onevla.sim.registry import get_suite
+from onevla.sim.registry import get_suite, make
 from onevla.train.config import TrainConfig, model_overrides
 from onevla.train.trainer import train
 
@@ -35,7 +35,9 @@ def test_a_tiny_checkpoint_is_probed_on_every_bridge_task(tmp_path):
                       val_episodes=0.25))  # fmt: skip
     out = tmp_path / "probe.json"
     result = probe(
-        ProbeConfig(checkpoint=str(tmp_path / "run"), episodes=3, draws=1, threads=1, json=str(out))
+        ProbeConfig(
+            checkpoint=str(tmp_path / "run"), image_size=28, episodes=3, draws=1, threads=1, json=str(out)
+        )
     )
     assert list(result) == list(get_suite("bridge").env_ids)
     for row in result.values():
@@ -48,3 +50,45 @@ def test_a_tiny_checkpoint_is_probed_on_every_bridge_task(tmp_path):
 def test_a_probe_with_too_few_episodes_is_a_clear_error():
     with pytest.raises(ConfigError, match="episodes must be >= 3"):
         ProbeConfig(checkpoint="runs/x", episodes=2)
+
+
+def test_a_navigation_checkpoint_is_probed_along_the_experts_paths(tmp_path):
+    write_dataset(tmp_path / "navi", [6] * 4, C.TASK_NAVI, seed=0)
+    train(TrainConfig(preset="tiny", data=(str(tmp_path / "navi"),), out=str(tmp_path / "run"), tasks="navi",
+                      steps=2, batch_size=4, model=model_overrides(vision={"image_size": 32}), save_every=0,
+                      val_every=0, progress=False, tensorboard=False, threads=1, warmup_steps=1,
+                      val_episodes=0.25))  # fmt: skip
+    config = ProbeConfig(checkpoint=str(tmp_path / "run"), suite="r2r", split="val_seen", image_size=28,
+                         episodes=3, threads=1)  # fmt: skip
+    ((env_id, row),) = probe(config).items()
+    assert env_id in get_suite("r2r").env_ids and row["episodes"] == 3
+    # The probe executes the expert's commands only: its rows count exactly the expert's own episodes.
+    expert_counts = np.zeros(len(C.NAV_COMMANDS), int)
+    env = make(env_id, split="val_seen", image_size=28)
+    expert = get_suite("r2r").make_expert(env.unwrapped, 0.0, 0.0)
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        expert.reset(seed)
+        done = False
+        while not done:
+            step = expert.act(obs)
+            expert_counts[step.command] += 1
+            obs, _, terminated, truncated, _ = env.step(step.action)
+            done = terminated or truncated
+    env.close()
+    confusion = np.array(row["confusion"])
+    assert confusion.sum(1).tolist() == expert_counts.tolist() and row["steps"] == expert_counts.sum()
+    assert expert_counts[C.NAV_STOP_INDEX] == 3  # each episode ends on the expert's STOP
+    assert row["agreement"] == pytest.approx(np.trace(confusion) / confusion.sum(), abs=1e-4)
+    for i, name in enumerate(C.NAV_COMMANDS):
+        assert row["recall"][name] == pytest.approx(confusion[i, i] / confusion[i].sum(), abs=1e-4)
+    assert row["stop_at_goal"] == pytest.approx(confusion[C.NAV_STOP_INDEX, C.NAV_STOP_INDEX] / 3, abs=1e-4)
+    assert 0 <= row["early_stop"] <= 1 and 0 <= row["goal_scores_highest"] <= 1
+    assert np.isfinite(row["p_stop_goal"]) and np.isfinite(row["p_stop_before"])
+
+
+def test_the_split_defaults_to_the_suites_evaluation_split_and_a_wrong_one_is_a_clear_error():
+    assert ProbeConfig(checkpoint="runs/x").split == "benchmark"
+    assert ProbeConfig(checkpoint="runs/x", suite="rxr").split == "val_unseen"
+    with pytest.raises(ConfigError, match="split"):
+        ProbeConfig(checkpoint="runs/x", suite="r2r", split="benchmark")
