@@ -62,6 +62,18 @@ def _points(summary: dict) -> dict[str, list[dict]]:
     return {run: sorted(points, key=lambda p: p["step"]) for run, points in runs.items()}
 
 
+def run_labels(runs: list[str]) -> dict[str, str]:
+    """A legend name per run: its path below the runs' common parent ("reference/train", "batch-16/train"
+    for two studies' arms, which all end in `train`); a lone run's own name."""
+    if len(runs) == 1:
+        return {runs[0]: Path(runs[0]).name}
+    parts = [Path(run).parts for run in runs]
+    common = 0
+    while all(len(p) > common + 1 and p[common] == parts[0][common] for p in parts):
+        common += 1
+    return {run: str(Path(*p[common:])) for run, p in zip(runs, parts, strict=True)}
+
+
 def write_curve(summary: dict, out_dir: Path) -> Path | None:
     """Draw `out_dir/curve.png` when the summary holds two or more checkpoints of one run; its path, or None
     when there is no curve to draw."""
@@ -77,6 +89,7 @@ def write_curve(summary: dict, out_dir: Path) -> Path | None:
     keys = (("success_rate", "SR"), ("oracle_success_rate", "OSR")) if nav else (("success_rate", "success"),)
     timed = all(p["minutes"] is not None for points in runs.values() for p in points)
     axes_x = [("step", "optimiser step")] + ([("minutes", "training minutes")] if timed else [])
+    names = run_labels(list(runs))
     fig, axes = plt.subplots(1, len(axes_x), figsize=(5.5 * len(axes_x), 4), squeeze=False)
     for ax, (x_key, x_label) in zip(axes[0], axes_x, strict=True):
         for run, points in runs.items():
@@ -85,9 +98,7 @@ def write_curve(summary: dict, out_dir: Path) -> Path | None:
                 ys = [100 * p[key][0] for p in points]
                 lo = [100 * p[key][1] for p in points]
                 hi = [100 * p[key][2] for p in points]
-                line = ax.plot(
-                    xs, ys, marker="o", label=f"{Path(run).name} {label}" if len(runs) > 1 else label
-                )
+                line = ax.plot(xs, ys, marker="o", label=f"{names[run]} {label}" if len(runs) > 1 else label)
                 ax.fill_between(xs, lo, hi, alpha=0.2, color=line[0].get_color())
         ax.set_xlabel(x_label)
         ax.set_ylabel("%")

@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 from onevla.errors import ConfigError
-from onevla.eval.curve import CURVE_FILE, _points, expand_checkpoints, write_curve
+from onevla.eval.curve import CURVE_FILE, _points, expand_checkpoints, run_labels, write_curve
 from onevla.eval.evaluate import EvalConfig, evaluate
 from onevla.sim import contracts as C
 from onevla.train import checkpoint_layout as layout
@@ -73,6 +73,13 @@ def test_a_curve_is_drawn_for_two_or_more_checkpoints_of_a_run(tmp_path):
     assert write_curve(_summary(tmp_path / "one", {10: 0.2}), tmp_path) is None  # one point: no curve
     path = write_curve(_summary(tmp_path / "two", {10: 0.2, 20: 0.4}), tmp_path)
     assert path == tmp_path / CURVE_FILE and Image.open(path).size[0] > Image.open(path).size[1]  # two panels
+
+
+def test_runs_of_a_curve_are_named_by_their_path_below_the_common_parent():
+    runs = ["runs/study/batch/reference/train", "runs/study/batch/batch-16/train"]
+    assert run_labels(runs) == {runs[0]: "reference/train", runs[1]: "batch-16/train"}
+    assert run_labels(["runs/a", "runs/b"]) == {"runs/a": "a", "runs/b": "b"}
+    assert run_labels(["runs/demo/train"]) == {"runs/demo/train": "train"}
 
 
 def test_eval_over_a_runs_saved_checkpoints_writes_a_row_each_and_the_curve(tmp_path):
