@@ -1,4 +1,5 @@
-"""`onevla probe`: where a checkpoint's first action goes and what it finds in its first frame, per task.
+"""`onevla probe`: why a checkpoint fails, per task. Bridge: where its first action goes and what it finds in
+its first frame; navigation: whether it names its expert's commands along the expert's own paths.
 
 Closed-loop success says whether a policy works; this says why a manipulation policy does not reach its
 object. On the first frame of each of the first `episodes` configurations of a split (the gripper over the
