@@ -36,6 +36,21 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def paired_sign_test(reference: list[dict], other: list[dict], key: str = C.INFO_SUCCESS) -> dict:
+    """Two policies' episode results paired by task and seed (the same configuration or drawn layout):
+    {"won": pairs where `other` succeeds and `reference` fails, "lost": the reverse, "pairs": the pairs, "p":
+    the exact two-sided sign test over the discordant pairs (McNemar's exact test), 1 when there are none}.
+    A rate difference of two small samples says less than its intervals suggest when both fail on the same
+    configurations; this counts only where they differ."""
+    first = {(r["env_id"], int(r["seed"])): bool(r[key]) for r in reference}
+    pairs = [(first[k], bool(r[key])) for r in other if (k := (r["env_id"], int(r["seed"]))) in first]
+    won = sum(b and not a for a, b in pairs)
+    lost = sum(a and not b for a, b in pairs)
+    n = won + lost
+    tail = sum(math.comb(n, i) for i in range(min(won, lost) + 1)) / 2**n
+    return {"won": won, "lost": lost, "pairs": len(pairs), "p": min(1.0, 2 * tail)}
+
+
 class EpisodeLog:
     """The append-only `episodes.jsonl` of one eval directory.
 

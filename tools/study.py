@@ -30,7 +30,8 @@ Each arm trains in OUT/<arm>/train with the study's seed; arms that would train 
 of the train split at randomisation `full` (Bridge; the data is usually recorded at `low`) or on val_seen
 (navigation), into OUT/<arm>/eval-<suite>-<split>. OUT/study.md holds the table (success with 95 % Wilson
 intervals over the pooled episodes, grasps, oracle success, and each arm's steps and measured training
-minutes), OUT/study.png the success as bars, OUT/study.json both with the study.
+minutes, and each arm's episodes won and lost against the first arm on the same configurations with the
+exact sign test's p), OUT/study.png the success as bars, OUT/study.json both with the study.
 
 Equal minutes: the seconds per step of each run's own recipe are measured on this machine by a short
 calibration run (CALIBRATION_STEPS steps through the same curriculum, the first CALIBRATION_WARMUP not
@@ -417,8 +418,9 @@ def run_study(
             evaluation = EvalConfig(policy=(f"checkpoint:{run}",), suite=suite, episodes=study.episodes,
                                     max_steps=study.max_steps, workers=workers, protocol=protocol,
                                     checkpoint=acting_config(study, arm),
-                                    out=str(out / arm.name / f"eval-{key}"), **where)  # fmt: skip
+                                    out=str(eval_dir(out, arm.name, key)), **where)  # fmt: skip
             results[key] = suite_rates(evaluate(evaluation))
+    record["paired"] = paired_results(study, out, record["results"])
     table = study_table(study, record, note)
     outdir.write_atomic(out / f"{stem}.md", table)
     plot_study(record["results"], out / f"{stem}.png")
@@ -427,11 +429,39 @@ def run_study(
     return record
 
 
+def eval_dir(out: Path, arm: str, key: str) -> Path:
+    """Where arm `arm`'s evaluation `key` ("bridge", "bridge-train-full") writes its results."""
+    return out / arm / f"eval-{key}"
+
+
+def paired_results(study: Study, out: Path, results: dict) -> dict:
+    """arm -> evaluation key -> `paired_sign_test` of its episodes against the study's first arm (the
+    reference) on the same configurations, for every evaluation both have finished."""
+    from onevla.eval.report import EpisodeLog, paired_sign_test
+
+    def episodes(arm: str, key: str) -> list[dict]:
+        path = eval_dir(out, arm, key) / "episodes.jsonl"
+        return list(EpisodeLog(path).finished().values()) if path.is_file() else []
+
+    reference = study.arms[0].name
+    paired: dict = {}
+    for arm, per_eval in results.items():
+        for key in per_eval if arm != reference else ():
+            first, other = episodes(reference, key), episodes(arm, key)
+            if first and other:
+                paired.setdefault(arm, {})[key] = paired_sign_test(first, other)
+    return paired
+
+
 def _cell(rates: dict | None, key: str) -> str:
     if rates is None or key not in rates:
         return "-"
     rate, lo, hi = rates[key]
     return f"{100 * rate:.1f} [{100 * lo:.0f}-{100 * hi:.0f}]"
+
+
+def _paired_cell(test: dict | None) -> str:
+    return "-" if test is None else f"{test['won']} / {test['lost']} (p {test['p']:.2f})"
 
 
 def _label(key: str) -> str:
@@ -448,19 +478,25 @@ def study_table(study: Study, record: dict, note: str = "") -> str:
     for metric, name in (("oracle_success_rate", "OSR"), ("grasp_rate", "grasped")):
         columns += [(k, metric, f"{_label(k)} {name}") for k in keys
                     if any(metric in per_arm.get(k, {}) for per_arm in results.values())]  # fmt: skip
+    paired = record.get("paired", {})
+    paired_keys = [k for k in keys if any(k in per_arm for per_arm in paired.values())]
+    reference = study.arms[0].name
     budget = f"{study.steps} steps each" if study.steps else f"{study.minutes:g} training minutes each"
     preset = study.train.get("preset", "tiny")
     protocol = f", protocol {study.protocol}" if study.protocol else ""
+    header = ["Arm", *(label for _, _, label in columns), *(f"{_label(k)} won / lost" for k in paired_keys),
+              "steps", "minutes", "changes"]  # fmt: skip
     rows = [
         f"**{study.title}** ({preset} preset, {budget}, seed {study.seed}; {study.episodes} episodes per "
         f"task{protocol})",
         "",
-        "| Arm | " + " | ".join(label for _, _, label in columns) + " | steps | minutes | changes |",
-        "|---|" + "---|" * (len(columns) + 3),
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
     ]
     for arm, per_eval in results.items():
         meta = record["arms"][arm]
         cells = [_cell(per_eval.get(k), metric) for k, metric, _ in columns]
+        cells += [_paired_cell(paired.get(arm, {}).get(k)) for k in paired_keys]
         cells += [str(meta["steps"]), f"{meta['minutes']:.1f}", meta["differs"]]
         rows.append(f"| {arm} | " + " | ".join(cells) + " |")
     legend = (
@@ -468,6 +504,11 @@ def study_table(study: Study, record: dict, note: str = "") -> str:
         "the split of a generalisation column); brackets after a rate: 95 % Wilson interval over the pooled "
         "episodes. minutes: measured training time."
     )
+    if paired_keys:
+        legend += (
+            f" won / lost: episodes the arm succeeds in and {reference} fails, and the reverse, on the same "
+            "configurations, with the exact sign test's two-sided p."
+        )
     return "\n".join(rows) + "\n\n" + legend + (" " + note if note else "") + "\n"
 
 

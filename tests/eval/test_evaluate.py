@@ -10,7 +10,7 @@ from onevla.errors import ConfigError, EvalError, OneVLAError
 from onevla.eval.evaluate import EvalConfig, evaluate
 from onevla.eval.policies import make_policy
 from onevla.eval.policy_config import PolicyConfig
-from onevla.eval.report import EpisodeLog, wilson_interval
+from onevla.eval.report import EpisodeLog, paired_sign_test, wilson_interval
 from onevla.eval.rollout import run_episode
 from onevla.sim import contracts as C
 
@@ -135,6 +135,23 @@ def test_wilson_interval_brackets_the_rate():
     lo, hi = wilson_interval(12, 24)
     assert lo < 0.5 < hi
     assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_the_paired_sign_test_counts_only_configurations_where_the_two_differ():
+    def results(successes, env_id="e"):
+        return [{"env_id": env_id, "seed": i, C.INFO_SUCCESS: bool(x)} for i, x in enumerate(successes)]
+
+    # 12 won, 3 lost, and 9 both-failed and 4 both-succeeded pairs that do not count
+    reference, other = (
+        results([0] * 12 + [1] * 3 + [0] * 9 + [1] * 4),
+        results([1] * 12 + [0] * 3 + [0] * 9 + [1] * 4),
+    )
+    test = paired_sign_test(reference, other)
+    assert (test["won"], test["lost"], test["pairs"]) == (12, 3, 28)
+    assert test["p"] == pytest.approx(2 * (1 + 15 + 105 + 455) / 2**15)  # binomial(15, 1/2) tail, both sides
+    assert paired_sign_test(other, reference)["p"] == test["p"]  # symmetric
+    assert paired_sign_test(reference, results([1] * 5, env_id="other"))["pairs"] == 0  # no common episode
+    assert paired_sign_test(reference, reference)["p"] == 1.0
 
 
 def test_episode_log_ignores_a_truncated_line(tmp_path):

@@ -126,6 +126,9 @@ augment_px = 0
     table = (out / "study.md").read_text()
     assert table.startswith("**Two levers** (tiny preset, 2 steps each, seed 0; 1 episodes per task)")
     assert "| Arm | bridge SR | bridge (train full) SR | bridge grasped |" in table
+    assert "| bridge won / lost | bridge (train full) won / lost | steps |" in table
+    assert set(record["paired"]) == {"k2", "no-shift"}  # each against the first arm, ref
+    assert record["paired"]["no-shift"]["bridge"]["pairs"] == 4  # one configuration of each of 4 tasks
     rows = [
         line.split("|")[1].strip()
         for line in table.splitlines()
