@@ -1,5 +1,6 @@
 """`onevla eval`: closed-loop evaluation of policies on a suite, written as the report of report.py."""
 
+import contextlib
 import dataclasses
 import json
 import subprocess
@@ -13,7 +14,13 @@ from onevla.errors import ConfigError, EvalError
 from onevla.eval.curve import expand_checkpoints, write_curve
 from onevla.eval.gate import gate, parse_requirements
 from onevla.eval.parallel import Item, Setup, run_items
-from onevla.eval.policies import POLICY_FORMS, is_valid_policy, load_policies, policy_identity
+from onevla.eval.policies import (
+    POLICY_FORMS,
+    _checkpoint_name,
+    is_valid_policy,
+    load_policies,
+    policy_identity,
+)
 from onevla.eval.policy_config import PolicyConfig
 from onevla.eval.report import EpisodeLog, summarize, write_summary
 from onevla.processes import stop_on_sigterm
@@ -223,8 +230,25 @@ def evaluate(config: EvalConfig) -> dict:
     nothing. A crashed episode is logged (with its traceback) but never counted: the run then fails
     without a summary, and a rerun retries it."""
     out = Path(config.out)
-    with outdir.lock(out), stop_on_sigterm():
+    with outdir.lock(out), stop_on_sigterm(), _torch_threads_kept(config.policy):
         return _evaluate(config, out)
+
+
+@contextlib.contextmanager
+def _torch_threads_kept(policies: tuple[str, ...]):
+    """Leave this process's torch thread count as the evaluation found it: loading a checkpoint policy sets
+    it (PolicyConfig.threads, 1 by default), and a job that evaluates and then trains in one process (a
+    study's next arm) would otherwise train on one thread."""
+    if not any(_checkpoint_name(name) for name in policies):
+        yield  # no checkpoint: torch is neither loaded nor set
+        return
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _evaluate(config: EvalConfig, out: Path) -> dict:

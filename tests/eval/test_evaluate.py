@@ -368,3 +368,19 @@ def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path, 
     assert meta["step"] == 2 and len(meta["normalizer"]) == 16 and len(meta["weights_sha256"]) == 16
     table = (tmp_path / "ev" / "table.md").read_text()
     assert f"checkpoint:{run}" in table and f"blind:{run}" in table
+
+
+def test_an_evaluation_leaves_the_callers_torch_threads_as_it_found_them(tmp_path, tiny_run):
+    """Loading a checkpoint sets torch's threads (1 by default); a study trains its next arm in the same
+    process after evaluating the last one, and must not do so on one thread."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        config = EvalConfig(policy=(f"checkpoint:{tiny_run}",), tasks=("PutCarrotOnPlate",), episodes=1,
+                            max_steps=2, image_size=56, workers=1, out=str(tmp_path / "ev"))  # fmt: skip
+        evaluate(config)  # one worker: the episode runs in this process, on the policy's one thread
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
