@@ -37,7 +37,7 @@ Equal minutes: the seconds per step of each run's own recipe are measured on thi
 calibration run (CALIBRATION_STEPS steps through the same curriculum, the first CALIBRATION_WARMUP not
 counted), every run of the study in one phase before any trains, the first run timed again at its end; a
 run gets minutes * 60 / the first run's seconds per step, times the ratio of the two step times measured
-side by side (this machine's speed drifts by a third between hours: 1.5 and 2.3 s for the same recipe).
+side by side (this machine's speed drifts between hours: 1.3 and 2.2 s for the same recipe).
 A run that differs from the first only in STEP_FREE settings (learning rates, warm-up, ...) is not timed:
 it gets the first run's steps. The planned steps are kept in OUT/plan.json, so a resumed study trains
 what it planned; an arm added later is timed beside the first planned run again and scaled to its steps.
@@ -307,7 +307,7 @@ def seconds_per_step(config, scratch: Path) -> float:
 def planned_steps(study: Study, configs: dict, plan: dict, plan_path: Path, scratch: Path) -> dict[str, int]:
     """The steps each run trains (`configs`: run key -> its TrainConfig): the study's, or at equal minutes the
     plan's. The runs not planned yet are timed in one calibration phase, side by side with a reference (the
-    machine's speed drifts by a third between hours, so step times taken hours apart are not comparable):
+    machine's speed drifts between hours, so step times taken hours apart are not comparable):
     the first run already planned, else the first new one, timed before and after them. The reference keeps
     its steps (new: minutes * 60 / its seconds per step) and each new run gets them times the reference's
     seconds per step / its own."""
