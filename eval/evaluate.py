@@ -22,7 +22,7 @@ from onevla.eval.policies import (
     policy_identity,
 )
 from onevla.eval.policy_config import PolicyConfig
-from onevla.eval.report import EpisodeLog, summarize, write_summary
+from onevla.eval.report import EPISODES_FILE, EpisodeLog, summarize, write_summary
 from onevla.processes import stop_on_sigterm
 from onevla.sim import contracts as C
 from onevla.sim.bridge.layouts import N_BENCHMARK
@@ -258,7 +258,7 @@ def _evaluate(config: EvalConfig, out: Path) -> dict:
     env_ids = config.env_ids()
     policies = load_policies(config.policy, config.checkpoint, env_ids[0], config.env_kwargs(), config.seed)
     identities = {name: policy_identity(p) for name, p in policies.items()}
-    log = EpisodeLog(out / "episodes.jsonl")
+    log = EpisodeLog(out / EPISODES_FILE)
     _check_same_policies(log, identities, out)
     outdir.write_atomic(out / "config.json", json.dumps(config.record(), indent=2) + "\n")
     for stale in ("summary.json", "table.md"):  # rewritten at the end; a failed run leaves none

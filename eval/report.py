@@ -36,6 +36,9 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+EPISODES_FILE = "episodes.jsonl"  # an eval directory's EpisodeLog
+
+
 def paired_sign_test(reference: list[dict], other: list[dict], key: str = C.INFO_SUCCESS) -> dict:
     """Two policies' episode results paired by task and seed (the same configuration or drawn layout):
     {"won": pairs where `other` succeeds and `reference` fails, "lost": the reverse, "pairs": the pairs, "p":

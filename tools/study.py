@@ -437,10 +437,10 @@ def eval_dir(out: Path, arm: str, key: str) -> Path:
 def paired_results(study: Study, out: Path, results: dict) -> dict:
     """arm -> evaluation key -> `paired_sign_test` of its episodes against the study's first arm (the
     reference) on the same configurations, for every evaluation both have finished."""
-    from onevla.eval.report import EpisodeLog, paired_sign_test
+    from onevla.eval.report import EPISODES_FILE, EpisodeLog, paired_sign_test
 
     def episodes(arm: str, key: str) -> list[dict]:
-        path = eval_dir(out, arm, key) / "episodes.jsonl"
+        path = eval_dir(out, arm, key) / EPISODES_FILE
         return list(EpisodeLog(path).finished().values()) if path.is_file() else []
 
     reference = study.arms[0].name
