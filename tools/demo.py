@@ -44,7 +44,7 @@ class DemoConfig:
     randomization: str = (
         "low"  # training-split randomisation of the recorded Bridge scenes (none | low | full)
     )
-    steps: int = 500  # training steps of the tiny preset (batch 32)
+    steps: int = 500  # training steps of the tiny preset (batch 16)
     eval_episodes: int = 24  # episodes per task for the trained checkpoint (Bridge: of the benchmark)
     baseline_episodes: int = 8  # per task for the blind, expert and random rows
     state_dropout: float = 0.0  # training: per-sample probability the state token is blanked

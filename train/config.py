@@ -295,16 +295,17 @@ class TrainConfig:
 
 
 # The recipe of each preset. tiny/small: from random init (the recipe that trained a from-scratch prototype
-# on a CPU: batch 32 with 4 noise draws, 100 warm-up steps, EMA, grad clip 1); the backbone trains at a
+# on a CPU: 4 noise draws, 100 warm-up steps, EMA, grad clip 1); the backbone trains at a
 # lower rate than the head (at the head's rate the random-init language model's features move faster than
-# the head can follow).
+# the head can follow). tiny's batch 16: at equal minutes half of batch 32 won on Bridge at 25 and at 40
+# minutes (docs/experiments.md, the recipe study); its 4500 steps are about an hour of Bridge on 2 cores.
 # paper: the OneVLA paper's fine-tuning rates for a pretrained backbone. lambda_keypoints: tiny/small learn
 # to find objects from a direct signal (a KL divergence per keypoint map, a few nats at init, so weight 1
 # puts it beside the action loss); the paper preset trains as the paper does, without it.
 # `model`: values for the model's fields (loss.noise_draws, loss.lambda_keypoints), over the model preset's
 # and under the command line's.
 TRAIN_PRESETS: dict[str, dict] = {
-    "tiny": dict(steps=3000, batch_size=32, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
+    "tiny": dict(steps=4500, batch_size=16, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
                  lr_head=1e-3, warmup_steps=100, ema_decay=0.999, val_every=500, save_every=500,
                  model={"loss": {"noise_draws": 4, "lambda_keypoints": 1.0}}),
     "small": dict(steps=10000, batch_size=64, lr_language_model=3e-4, lr_merger=6e-4, lr_vision=6e-4,
