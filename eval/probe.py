@@ -20,9 +20,13 @@ of the first `episodes` episodes of the split while the checkpoint, replanning a
 own frame history, names its command at every state; the probe reports how often it names the expert's
 (over all steps, and per expert command with the 4 x 4 confusion counts), and what its STOP does: in how many
 episodes it would stop at the expert's stop step and how many earlier, and its raw STOP score at the goal
-against its largest before it (a threshold can only work where the goal scores highest).
+against its largest before it (a threshold can only work where the goal scores highest). It also calibrates
+that threshold: the STOP score that, under `--checkpoint.stop-threshold` (STOP when the score reaches it,
+else the best other command), makes the most episodes stop at the goal and not before on these paths. Take
+it from `--split val_seen` (never from val_unseen, which it would then be tuned on).
 """
 
+import itertools
 import json
 import warnings
 from dataclasses import asdict, dataclass
@@ -134,7 +138,8 @@ def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
     expert's command, columns the checkpoint's, in NAV_COMMANDS order), "stop_at_goal" and "early_stop"
     (shares of episodes it names STOP at the expert's stop step, and at some step before it), "p_stop_goal"
     and "p_stop_before" (its raw STOP score at the stop step and its largest before, averaged over the
-    episodes), "goal_scores_highest" (share of episodes whose stop step has the largest STOP score)}."""
+    episodes), "goal_scores_highest" (share of episodes whose stop step has the largest STOP score),
+    "stop_threshold" and "threshold_stop_at_goal" (`calibrate_stop_threshold` on these episodes)}."""
     expert = get_suite(config.suite).make_expert(env.unwrapped, 0.0, 0.0)
     confusion = np.zeros((len(C.NAV_COMMANDS), len(C.NAV_COMMANDS)), int)
     at_goal = early = highest = 0
@@ -164,6 +169,7 @@ def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
     given = confusion.sum(1)
     recall = {name: _share(confusion[i, i], given[i]) for i, name in enumerate(C.NAV_COMMANDS)}
     finite_before = [p for p in p_before if np.isfinite(p)]
+    threshold, threshold_share = calibrate_stop_threshold(p_goal, p_before)
     return {
         "episodes": config.episodes,
         "steps": int(confusion.sum()),
@@ -175,7 +181,28 @@ def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
         "p_stop_goal": round(float(np.mean(p_goal)), 4) if p_goal else None,
         "p_stop_before": round(float(np.mean(finite_before)), 4) if finite_before else None,
         "goal_scores_highest": _share(highest, len(p_goal)),
+        "stop_threshold": threshold,
+        "threshold_stop_at_goal": threshold_share,
     }
+
+
+def calibrate_stop_threshold(goal: list[float], before: list[float]) -> tuple[float | None, float | None]:
+    """The STOP threshold in [0, 1] that makes the most episodes stop at their goal and not before, and that
+    share of the episodes; (None, None) without episodes, (None, 0.0) when no threshold stops any at its goal.
+
+    Episode i stops at its goal under threshold t when before[i] < t <= goal[i] (its largest STOP score before
+    the stop step, and its score at it). The count is constant between consecutive ends of these intervals,
+    so the middles of those segments are the candidates; ties go to the wider segment (the larger margin)."""
+    if not goal:
+        return None, None
+    ends = sorted({0.0, 1.0} | {float(e) for e in (*goal, *before) if 0.0 < e < 1.0})
+    best, best_count, best_width = None, 0, 0.0
+    for lo, hi in itertools.pairwise(ends):
+        t = (lo + hi) / 2
+        count = sum(b < t <= g for b, g in zip(before, goal, strict=True))
+        if count > best_count or (count == best_count and count and hi - lo > best_width):
+            best, best_count, best_width = t, count, hi - lo
+    return (None if best is None else round(best, 4)), _share(best_count, len(goal))
 
 
 def _share(count, total) -> float | None:
@@ -201,6 +228,11 @@ def _summary(row: dict) -> str:
                 f"{_percent(row['early_stop'])}; STOP score {row['p_stop_goal']:.2f} at the goal, at most "
                 f"{before} before it, the goal's the highest in {_percent(row['goal_scores_highest'])}"
             )
+            if row["stop_threshold"] is not None:
+                line += (
+                    f"; --checkpoint.stop-threshold {row['stop_threshold']} would stop at the goal and not "
+                    f"before in {_percent(row['threshold_stop_at_goal'])}"
+                )
         return line
     line = f"a = {row['a_mm']:.1f} mm, b = {row['b_mm']:.1f} mm, c = {row['c_mm']:.1f} mm"
     if "keypoint_rms_px" in row:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from onevla.errors import ConfigError
-from onevla.eval.probe import ProbeConfig, fit_first_action, probe
+from onevla.eval.probe import ProbeConfig, calibrate_stop_threshold, fit_first_action, probe
 from onevla.sim import contracts as C
 from onevla.sim.registry import get_suite, make
 from onevla.train.config import TrainConfig, model_overrides
@@ -85,6 +85,22 @@ def test_a_navigation_checkpoint_is_probed_along_the_experts_paths(tmp_path):
     assert row["stop_at_goal"] == pytest.approx(confusion[C.NAV_STOP_INDEX, C.NAV_STOP_INDEX] / 3, abs=1e-4)
     assert 0 <= row["early_stop"] <= 1 and 0 <= row["goal_scores_highest"] <= 1
     assert np.isfinite(row["p_stop_goal"]) and np.isfinite(row["p_stop_before"])
+    assert row["stop_threshold"] is None or 0 < row["stop_threshold"] < 1
+    assert 0 <= row["threshold_stop_at_goal"] <= 1
+
+
+def test_the_calibrated_stop_threshold_stops_the_most_episodes_at_their_goal_and_not_before():
+    # Episode intervals (before, goal]: the first three overlap on (0.4, 0.5]; the fourth only stops at 0.9.
+    goal, before = [0.5, 0.6, 0.7, 0.95, 0.2], [0.3, 0.4, 0.1, 0.85, 0.6]
+    threshold, share = calibrate_stop_threshold(goal, before)
+    assert 0.4 < threshold <= 0.5 and share == pytest.approx(3 / 5)
+    assert sum(b < threshold <= g for b, g in zip(before, goal, strict=True)) == 3
+    # A goal never above its earlier scores stops no episode at its goal; no episodes, nothing to say.
+    assert calibrate_stop_threshold([0.2], [0.6]) == (None, 0.0)
+    assert calibrate_stop_threshold([], []) == (None, None)
+    # An expert that stops at its first step has no earlier score: any threshold up to its goal score works.
+    threshold, share = calibrate_stop_threshold([0.3], [-np.inf])
+    assert 0 < threshold <= 0.3 and share == 1.0
 
 
 def test_the_split_defaults_to_the_suites_evaluation_split_and_a_wrong_one_is_a_clear_error():
