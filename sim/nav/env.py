@@ -35,7 +35,14 @@ from onevla.sim.nav.instructions import STYLES, Instruction, write_instruction
 from onevla.sim.nav.scene import CEILING_GROUP, PHYSICS_DT
 from onevla.sim.nav.world import World, check_split, load_world
 from onevla.sim.registry import env_config
-from onevla.sim.robots.diffdrive import BASE_BODY, WHEELS, CommandConfig, CommandController, yaw_of
+from onevla.sim.robots.diffdrive import (
+    BASE_BODY,
+    CHASSIS_RADIUS,
+    WHEELS,
+    CommandConfig,
+    CommandController,
+    yaw_of,
+)
 
 CONTROL_DECIMATION = 8  # physics steps per wheel-controller update (25 Hz control on 200 Hz physics)
 SETTLE_MAX_STEPS = 40  # physics steps (0.2 s) at most for the base to come to rest after a command
@@ -155,6 +162,7 @@ class NavEnv(SimEnv):
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._field: np.ndarray | None = None
+        self._body_field: np.ndarray | None = None  # the goal's field where the disc fits, when first needed
         self._track = _Track(ended=C.EPISODE_NOT_STARTED)
         self.ctrl_log: list | None = (
             None  # when a list, each control update's wheel speeds are appended (bench)
@@ -180,6 +188,7 @@ class NavEnv(SimEnv):
         language = write_instruction(self.config.style, world, episode, self.episode_seed)
         self.layout = NavTask(episode, language)
         self._field = world.grid.distance_field(episode.goal)
+        self._body_field = None
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         x, y, yaw = episode.start
@@ -259,10 +268,19 @@ class NavEnv(SimEnv):
         mujoco.mj_forward(self.model, d)
 
     def distance_to_goal(self, xy=None) -> float:
-        """Geodesic distance [m] from `xy` (default: the base) to the goal."""
+        """Geodesic distance [m] from `xy` (default: the base) to the goal. Over the navigation graph (the
+        plans' margin kept from obstacles), or, where that graph does not reach (the dynamics can squeeze the
+        base into a pocket whose gaps are narrower than the margin), over the cells the base's disc fits in,
+        so that a policy's final position always has a distance (inf only off every such cell)."""
         if xy is None:
             xy = self.pose()[:2]
-        return self.world.grid.geodesic(self._field, xy)
+        grid = self.world.grid
+        distance = grid.geodesic(self._field, xy)
+        if math.isinf(distance):
+            if self._body_field is None:
+                self._body_field = grid.distance_field(self.layout.episode.goal, inflation=CHASSIS_RADIUS)
+            distance = grid.geodesic(self._body_field, xy)
+        return distance
 
     @property
     def goal_field(self) -> np.ndarray:

@@ -80,11 +80,12 @@ class NavGrid:
         return bool(np.all(self.clearance[ii, jj] >= self.inflation))
 
     # --- geodesic distances ---------------------------------------------------------------------------
-    def distance_field(self, goal_xy) -> np.ndarray:
+    def distance_field(self, goal_xy, inflation: float | None = None) -> np.ndarray:
         """Geodesic distance [m] from every navigable cell to `goal_xy` over the navigation graph (inf where
-        unreachable). The goal's cell must be navigable (SceneError otherwise)."""
+        unreachable). The goal's cell must be navigable (SceneError otherwise). `inflation`: the clearance a
+        cell needs instead of the grid's (CHASSIS_RADIUS: wherever the base's disc physically fits)."""
         i, j = self.cell(goal_xy)
-        nav = self.navigable
+        nav = self.navigable if inflation is None else self.clearance >= inflation
         if not (self.inside(i, j) and nav[i, j]):
             raise SceneError(f"goal {np.round(goal_xy, 2).tolist()} is not on a navigable cell")
         D = np.full(nav.shape, np.inf)

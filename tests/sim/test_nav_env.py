@@ -328,3 +328,20 @@ def test_geodesic_of_a_point_off_the_grid_is_a_number_not_an_error(make_env, xy)
     base = env.unwrapped
     distance = base.distance_to_goal(xy)
     assert distance > 0 and (np.isfinite(distance) or distance == np.inf)
+
+
+def test_a_pocket_the_dynamics_reach_but_the_plans_margin_does_not_has_a_finite_distance(make_env):
+    # Found in closed loop: a policy pushed the base 107 times into walls, into a corner (RxR val_unseen,
+    # seed 2) whose gaps are wider than the chassis but narrower than the plans' margin; its geodesic over
+    # the navigation graph is inf, so the episode's NE was inf and the table's mean NE with it.
+    env = make_env("OneVLA/Nav-RxR-v0", split="val_unseen", cameras=(C.CAM_EGO,))
+    env.reset(seed=2)
+    base = env.unwrapped
+    grid, pocket = base.world.grid, (0.235, 6.422)
+    assert grid.geodesic(base.goal_field, pocket) == np.inf  # off the navigation graph ...
+    assert CHASSIS_RADIUS <= grid.clearance_at(np.array(pocket)) < grid.inflation  # ... where the disc fits
+    straight = math.dist(pocket, base.layout.episode.goal)
+    assert straight <= base.distance_to_goal(pocket) < 3 * straight
+    # on the graph, the distance is the graph's, as before
+    start = base.layout.episode.start[:2]
+    assert base.distance_to_goal(start) == grid.geodesic(base.goal_field, start)
