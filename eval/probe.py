@@ -51,6 +51,9 @@ class ProbeConfig:
     turn_deg: float = 15.0  # [deg] navigation: the TURN angle of the envs (as `onevla eval --turn-deg`)
     episodes: int = 24  # first configurations (benchmark) or seeds 0..n-1 (other splits) per task
     draws: int = 4  # Bridge: noise draws averaged into the first action
+    # denoising steps of the head, as `onevla eval --checkpoint.num-steps` (a STOP threshold is calibrated
+    # with the evaluation's); None: the model's
+    num_steps: int | None = None
     threads: int = 2  # torch threads
     json: str = ""  # also write the result here
 
@@ -87,7 +90,8 @@ def probe(config: ProbeConfig) -> dict:
     from onevla.eval.policy_config import PolicyConfig
     from onevla.sim.registry import make
 
-    policy = CheckpointPolicy(config.checkpoint, PolicyConfig(threads=config.threads))
+    acting = PolicyConfig(threads=config.threads, num_steps=config.num_steps)
+    policy = CheckpointPolicy(config.checkpoint, acting)
     suite = get_suite(config.suite)
     probe_task = _probe_navigation if suite.task_type == C.TASK_NAVI else _probe_bridge
     out: dict[str, dict] = {}

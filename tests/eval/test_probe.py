@@ -59,7 +59,7 @@ def test_a_navigation_checkpoint_is_probed_along_the_experts_paths(tmp_path):
                       val_every=0, progress=False, tensorboard=False, threads=1, warmup_steps=1,
                       val_episodes=0.25))  # fmt: skip
     config = ProbeConfig(checkpoint=str(tmp_path / "run"), suite="r2r", split="val_seen", image_size=28,
-                         episodes=3, threads=1)  # fmt: skip
+                         episodes=3, threads=1, num_steps=2)  # fmt: skip
     ((env_id, row),) = probe(config).items()
     assert env_id in get_suite("r2r").env_ids and row["episodes"] == 3
     # The probe executes the expert's commands only: its rows count exactly the expert's own episodes.
