@@ -227,7 +227,8 @@ class CheckpointPolicy:
             text, chunk = self.model.generate(sample, seed=seed)
             self.texts.append(text)
         else:
-            chunk = self.model.sample_actions(sample, seed=seed, num_steps=self.config.num_steps)
+            chunk = self.model.sample_actions(sample, seed=seed, num_steps=self.config.num_steps,
+                                              draws=self.config.draws)  # fmt: skip
         return np.asarray(chunk, np.float32)
 
     def observation_sample(self, obs: dict) -> Sample:

@@ -27,6 +27,10 @@ class PolicyConfig:
     weights: str = "ema"  # ema: ema.safetensors if present, else model.safetensors (warned); raw: the latter
     blind: bool = False  # every image (and history frame) zeroed before the model sees it: the blind baseline
     num_steps: int | None = None  # denoising (Euler) steps, >= 1; None: the model's (required with cot)
+    # noise draws per model call, averaged (>= 1). Navigation's target is a one-hot, so one draw is a sampled
+    # command (STOP at its base rate of about 1 in 50 at every step) and the mean of many estimates each
+    # command's probability: its argmax is the most probable command and `stop_threshold` a probability
+    draws: int = 1
     device: str = "cpu"  # torch device of the model
     threads: int = 1  # torch threads in this process (eval workers: 1), >= 1
 
@@ -39,6 +43,8 @@ class PolicyConfig:
             raise ConfigError(f"stop_threshold must be None or in [0, 1]; got {self.stop_threshold}")
         if self.weights not in WEIGHTS:
             raise ConfigError(f"weights must be one of {', '.join(WEIGHTS)}; got {self.weights!r}")
+        if self.draws < 1:
+            raise ConfigError(f"draws must be >= 1 (noise draws averaged per model call); got {self.draws}")
         if self.num_steps is not None and self.num_steps < 1:
             raise ConfigError(f"num_steps must be None (the model's) or >= 1; got {self.num_steps}")
         if self.cot and self.num_steps is not None:

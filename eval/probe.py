@@ -50,7 +50,9 @@ class ProbeConfig:
     image_size: int = 112  # [px] rendered observation size (as `onevla eval --image-size`)
     turn_deg: float = 15.0  # [deg] navigation: the TURN angle of the envs (as `onevla eval --turn-deg`)
     episodes: int = 24  # first configurations (benchmark) or seeds 0..n-1 (other splits) per task
-    draws: int = 4  # Bridge: noise draws averaged into the first action
+    # noise draws averaged per model call: Bridge into its first action; navigation as `onevla eval
+    # --checkpoint.draws` (a STOP threshold is calibrated with the evaluation's)
+    draws: int = 4
     # denoising steps of the head, as `onevla eval --checkpoint.num-steps` (a STOP threshold is calibrated
     # with the evaluation's); None: the model's
     num_steps: int | None = None
@@ -90,10 +92,12 @@ def probe(config: ProbeConfig) -> dict:
     from onevla.eval.policy_config import PolicyConfig
     from onevla.sim.registry import make
 
-    acting = PolicyConfig(threads=config.threads, num_steps=config.num_steps)
-    policy = CheckpointPolicy(config.checkpoint, acting)
     suite = get_suite(config.suite)
-    probe_task = _probe_navigation if suite.task_type == C.TASK_NAVI else _probe_bridge
+    navigation = suite.task_type == C.TASK_NAVI
+    draws = config.draws if navigation else 1  # Bridge averages its own draws of the first action
+    acting = PolicyConfig(threads=config.threads, num_steps=config.num_steps, draws=draws)
+    policy = CheckpointPolicy(config.checkpoint, acting)
+    probe_task = _probe_navigation if navigation else _probe_bridge
     out: dict[str, dict] = {}
     for env_id in suite.env_ids:
         env = make(env_id, **config.env_kwargs(), cameras=tuple(policy.model.config.cameras(suite.task_type)))

@@ -275,12 +275,16 @@ class OneVLA(nn.Module):
         device = self._device()
         return {k: v.to(device) for k, v in batch.items()}
 
-    def _head_sample(self, hidden, mask, state, seed, num_steps) -> np.ndarray:
+    def _head_sample(self, hidden, mask, state, seed, num_steps, draws: int = 1) -> np.ndarray:
+        """(B, T, A) env units: the mean of `draws` noise draws per sequence (one backbone pass for all)."""
+        if draws > 1:
+            hidden, mask, state = (t.repeat_interleave(draws, 0) for t in (hidden, mask, state))
         ctx = self.head.prepare(hidden, mask)
         state = state if self.config.head.use_state_token else None
         gen = self._noise_generator(seed)
         actions = self.head.sample(ctx, state, generator=gen, num_steps=num_steps)
-        return self.processor.unnormalize_actions(actions.float().cpu().numpy())
+        actions = self.processor.unnormalize_actions(actions.float().cpu().numpy())
+        return actions.reshape(-1, draws, *actions.shape[1:]).mean(1)
 
     @torch.inference_mode()
     def predict_keypoints(self, obs: Sample | list[Sample]) -> np.ndarray:
@@ -312,12 +316,17 @@ class OneVLA(nn.Module):
         return torch.einsum("bck,cd->bkd", log_p.exp(), centres).flatten(1)
 
     @torch.inference_mode()
-    def sample_actions(self, obs: Sample | list[Sample], seed: int | None = None, num_steps=None):
-        """(T, A) for one observation, (B, T, A) for a list: env units, unclipped. `seed` fixes the noise."""
+    def sample_actions(self, obs: Sample | list[Sample], seed: int | None = None, num_steps=None, draws=1):
+        """(T, A) for one observation, (B, T, A) for a list: env units, unclipped. `seed` fixes the noise.
+        `draws` > 1: the mean of that many noise draws (for a one-hot navigation target, each command's
+        probability under the model rather than one sample of it)."""
+        if draws < 1:
+            raise ConfigError(f"draws must be >= 1; got {draws}")
         samples = [obs] if isinstance(obs, Sample) else list(obs)
         batch = self._to_device(self.processor(samples))
         hidden, _ = self.encode(batch)
-        out = self._head_sample(hidden, batch[B.ATTENTION_MASK].bool(), batch[B.STATE], seed, num_steps)
+        mask = batch[B.ATTENTION_MASK].bool()
+        out = self._head_sample(hidden, mask, batch[B.STATE], seed, num_steps, draws)
         return out[0] if isinstance(obs, Sample) else out
 
     @torch.inference_mode()

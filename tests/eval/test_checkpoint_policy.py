@@ -125,7 +125,7 @@ def test_resolve_checkpoint_accepts_run_step_and_model_directory(run):
 
 def test_policy_config_rejects_invalid_fields():
     for field, value in (("execute", 0), ("ensemble_decay", -1.0), ("stop_threshold", 1.5), ("weights", "x"),
-                         ("num_steps", 0), ("threads", 0)):  # fmt: skip
+                         ("num_steps", 0), ("threads", 0), ("draws", 0)):  # fmt: skip
         with pytest.raises(ConfigError, match=field):
             PolicyConfig(**{field: value})
     with pytest.raises(ConfigError, match="num_steps must be None with cot"):

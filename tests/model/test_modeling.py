@@ -121,6 +121,22 @@ def test_sample_actions_is_reproducible_with_a_seed_and_varies_with_it():
     assert batch.shape == (2, 5, 11)
 
 
+def test_draws_average_that_many_noise_draws_from_one_backbone_pass():
+    model = tiny_model(0).eval()
+    obs = mani_sample(0)
+    np.testing.assert_array_equal(model.sample_actions(obs, seed=7, draws=1), model.sample_actions(obs, seed=7))
+    # three draws: the noise a batch of three copies gets from the same seed, averaged
+    copies = model.sample_actions([obs] * 3, seed=7)
+    np.testing.assert_allclose(model.sample_actions(obs, seed=7, draws=3), copies.mean(0), atol=1e-5)
+    other = mani_sample(1)
+    both = model.sample_actions([obs, other], seed=7, draws=3)
+    assert both.shape == (2, 5, 11)  # each sequence's draws are consecutive rows of the noise
+    rows = model.sample_actions([obs, obs, obs, other, other, other], seed=7)
+    np.testing.assert_allclose(both, rows.reshape(2, 3, 5, 11).mean(1), atol=1e-5)
+    with pytest.raises(ConfigError, match="draws"):
+        model.sample_actions(obs, draws=0)
+
+
 def test_batch_without_text_has_no_text_loss_and_stays_finite():
     model = tiny_model(0)
     loss, metrics = model.compute_loss(model.processor([mani_sample(0), nav_sample(0)]))
