@@ -186,9 +186,14 @@ def _check_same_settings(path: Path, config: EvalConfig) -> None:
 def _check_same_policies(log: EpisodeLog, identities: dict[str, dict], out: Path) -> None:
     """Refuse a rerun whose policy (a checkpoint replaced at the same path, other --checkpoint.* settings)
     differs from the one that ran the directory's finished episodes of the same name."""
+    # a --checkpoint.* setting added since those episodes ran (`draws`) acted as its default then
+    defaults = {f.name: f.default for f in dataclasses.fields(PolicyConfig)}
     for r in log.finished().values():
         now = identities.get(r["policy"])
         before = r.get("policy_identity", {"policy": r["policy"]})  # built-ins before identities were kept
+        if now is not None and "config" in before and "config" in now:
+            added = {k: defaults[k] for k in now["config"].keys() - before["config"].keys() if k in defaults}
+            before = {**before, "config": {**added, **before["config"]}}
         if now is None or before == now:
             continue
         differ = sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))

@@ -355,6 +355,19 @@ def test_rerun_with_other_policy_settings_or_a_replaced_checkpoint_is_refused(tm
     assert json.loads((tmp_path / "ev" / "config.json").read_text())["checkpoint"]["execute"] == 1
 
 
+def test_episodes_run_before_a_setting_existed_resume_as_that_settings_default(tmp_path, tiny_run):
+    config = _config(tmp_path, policy=(f"checkpoint:{tiny_run}",), episodes=1, max_steps=2, image_size=56)
+    evaluate(config)
+    log = tmp_path / "ev" / "episodes.jsonl"
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    for r in rows:  # as an evaluation made before `draws` existed wrote them
+        del r["policy_identity"]["config"]["draws"]
+    log.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert evaluate(dataclasses.replace(config, episodes=2))["tasks"][TASK]["episodes"] == 2  # resumes
+    with pytest.raises(ConfigError, match=r"'draws': 1.* -> .*'draws': 4"):  # the default then: not 4 draws
+        evaluate(dataclasses.replace(config, checkpoint=PolicyConfig(draws=4)))
+
+
 def test_tiny_checkpoint_evaluates_end_to_end_with_its_blind_baseline(tmp_path, tiny_run):
     """A tiny model trained 2 steps, evaluated on one episode per task over 2 workers, with the blind row."""
     run = tiny_run

@@ -124,7 +124,8 @@ def test_sample_actions_is_reproducible_with_a_seed_and_varies_with_it():
 def test_draws_average_that_many_noise_draws_from_one_backbone_pass():
     model = tiny_model(0).eval()
     obs = mani_sample(0)
-    np.testing.assert_array_equal(model.sample_actions(obs, seed=7, draws=1), model.sample_actions(obs, seed=7))
+    one = model.sample_actions(obs, seed=7, draws=1)
+    np.testing.assert_array_equal(one, model.sample_actions(obs, seed=7))
     # three draws: the noise a batch of three copies gets from the same seed, averaged
     copies = model.sample_actions([obs] * 3, seed=7)
     np.testing.assert_allclose(model.sample_actions(obs, seed=7, draws=3), copies.mean(0), atol=1e-5)
