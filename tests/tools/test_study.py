@@ -208,4 +208,6 @@ def test_equal_minutes_times_an_added_arm_beside_the_planned_reference_and_scale
 )
 def test_the_shipped_study_files_are_valid_studies(path):
     study = S.load_study(path)
-    assert study.arms and study.title and study.data and study.protocol == "simpler"
+    assert study.arms and study.title and study.data
+    # Bridge studies compare under SimplerEnv's protocol; navigation has VLN-CE's only
+    assert study.protocol == "simpler" or (study.protocol is None and study.train["tasks"] == "navi")
