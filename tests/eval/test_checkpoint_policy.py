@@ -199,7 +199,7 @@ def test_ensemble_calls_every_step_and_weights_the_oldest_chunk_most(run, monkey
     horizon = policy.horizon
     calls = []
 
-    def fake(sample, seed=None, num_steps=None):  # chunk of call c: dx = 0.01 * c at every step
+    def fake(sample, seed=None, num_steps=None, draws=1):  # chunk of call c: dx = 0.01 * c at every step
         chunk = np.zeros((horizon, C.ACTION_DIM), np.float32)
         chunk[:, 4] = 0.01 * len(calls)
         calls.append(seed)
@@ -363,16 +363,16 @@ def test_act_before_reset_is_a_clear_error(run):
 
 
 def test_config_fields_reach_the_model(run, monkeypatch):
-    policy = CheckpointPolicy(str(run[0]), PolicyConfig(num_steps=3, execute=1))
+    policy = CheckpointPolicy(str(run[0]), PolicyConfig(num_steps=3, execute=1, draws=4))
     seen = []
     real = policy.model.sample_actions
 
-    def spy(sample, seed=None, num_steps=None):
-        seen.append(num_steps)
-        return real(sample, seed=seed, num_steps=num_steps)
+    def spy(sample, seed=None, num_steps=None, draws=1):
+        seen.append((num_steps, draws))
+        return real(sample, seed=seed, num_steps=num_steps, draws=draws)
 
     monkeypatch.setattr(policy.model, "sample_actions", spy)
     policy.reset(None, 0)
     policy.act(_nav_obs(0))
-    assert seen == [3]
+    assert seen == [(3, 4)]
     assert dataclasses.asdict(policy.config)["num_steps"] == 3
