@@ -37,7 +37,6 @@ from onevla.sim.nav.world import World, check_split, load_world
 from onevla.sim.registry import env_config
 from onevla.sim.robots.diffdrive import (
     BASE_BODY,
-    CHASSIS_RADIUS,
     WHEELS,
     CommandConfig,
     CommandController,
@@ -162,7 +161,7 @@ class NavEnv(SimEnv):
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._field: np.ndarray | None = None
-        self._body_field: np.ndarray | None = None  # the goal's field where the disc fits, when first needed
+        self._free_field: np.ndarray | None = None  # the goal's field over all free cells, when first needed
         self._track = _Track(ended=C.EPISODE_NOT_STARTED)
         self.ctrl_log: list | None = (
             None  # when a list, each control update's wheel speeds are appended (bench)
@@ -188,7 +187,7 @@ class NavEnv(SimEnv):
         language = write_instruction(self.config.style, world, episode, self.episode_seed)
         self.layout = NavTask(episode, language)
         self._field = world.grid.distance_field(episode.goal)
-        self._body_field = None
+        self._free_field = None
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         x, y, yaw = episode.start
@@ -270,16 +269,17 @@ class NavEnv(SimEnv):
     def distance_to_goal(self, xy=None) -> float:
         """Geodesic distance [m] from `xy` (default: the base) to the goal. Over the navigation graph (the
         plans' margin kept from obstacles), or, where that graph does not reach (the dynamics can squeeze the
-        base into a pocket whose gaps are narrower than the margin), over the cells the base's disc fits in,
-        so that a policy's final position always has a distance (inf only off every such cell)."""
+        base into a pocket through gaps narrower than the margin, or than the chassis as the 10 cm grid
+        measures them), over every free cell, as for a point: the base's centre never leaves the free cells,
+        so a policy's final position always has a distance (inf only off them)."""
         if xy is None:
             xy = self.pose()[:2]
         grid = self.world.grid
         distance = grid.geodesic(self._field, xy)
         if math.isinf(distance):
-            if self._body_field is None:
-                self._body_field = grid.distance_field(self.layout.episode.goal, inflation=CHASSIS_RADIUS)
-            distance = grid.geodesic(self._body_field, xy)
+            if self._free_field is None:
+                self._free_field = grid.distance_field(self.layout.episode.goal, inflation=0.0)
+            distance = grid.geodesic(self._free_field, xy)
         return distance
 
     @property

@@ -83,7 +83,7 @@ class NavGrid:
     def distance_field(self, goal_xy, inflation: float | None = None) -> np.ndarray:
         """Geodesic distance [m] from every navigable cell to `goal_xy` over the navigation graph (inf where
         unreachable). The goal's cell must be navigable (SceneError otherwise). `inflation`: the clearance a
-        cell needs instead of the grid's (CHASSIS_RADIUS: wherever the base's disc physically fits)."""
+        cell needs instead of the grid's (0: every free cell, the geodesic of a point)."""
         i, j = self.cell(goal_xy)
         nav = self.navigable if inflation is None else self.clearance >= inflation
         if not (self.inside(i, j) and nav[i, j]):

@@ -330,16 +330,18 @@ def test_geodesic_of_a_point_off_the_grid_is_a_number_not_an_error(make_env, xy)
     assert distance > 0 and (np.isfinite(distance) or distance == np.inf)
 
 
-def test_a_pocket_the_dynamics_reach_but_the_plans_margin_does_not_has_a_finite_distance(make_env):
-    # Found in closed loop: a policy pushed the base 107 times into walls, into a corner (RxR val_unseen,
-    # seed 2) whose gaps are wider than the chassis but narrower than the plans' margin; its geodesic over
-    # the navigation graph is inf, so the episode's NE was inf and the table's mean NE with it.
+# Found in closed loop, each a policy pushing the base into walls until the episode's NE was inf, and the
+# table's mean NE with it: RxR val_unseen seed 2, a corner whose gaps are wider than the chassis but narrower
+# than the plans' margin; seed 11, a room corner reached through a gap the 10 cm grid measures narrower than
+# the chassis (the final pose of that episode under the navi-1200 checkpoint of studies/navigation.toml).
+@pytest.mark.parametrize("seed, pocket", [(2, (0.235, 6.422)), (11, (7.1947, 2.7152))])
+def test_a_pocket_the_dynamics_reach_off_the_navigation_graph_has_a_finite_distance(make_env, seed, pocket):
     env = make_env("OneVLA/Nav-RxR-v0", split="val_unseen", cameras=(C.CAM_EGO,))
-    env.reset(seed=2)
+    env.reset(seed=seed)
     base = env.unwrapped
-    grid, pocket = base.world.grid, (0.235, 6.422)
+    grid = base.world.grid
     assert grid.geodesic(base.goal_field, pocket) == np.inf  # off the navigation graph ...
-    assert CHASSIS_RADIUS <= grid.clearance_at(np.array(pocket)) < grid.inflation  # ... where the disc fits
+    assert 0.0 <= grid.clearance_at(np.array(pocket)) < grid.inflation  # ... on a free cell
     straight = math.dist(pocket, base.layout.episode.goal)
     assert straight <= base.distance_to_goal(pocket) < 3 * straight
     # on the graph, the distance is the graph's, as before
