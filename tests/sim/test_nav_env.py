@@ -341,7 +341,7 @@ def test_a_pocket_the_dynamics_reach_off_the_navigation_graph_has_a_finite_dista
     base = env.unwrapped
     grid = base.world.grid
     assert grid.geodesic(base.goal_field, pocket) == np.inf  # off the navigation graph ...
-    assert 0.0 <= grid.clearance_at(np.array(pocket)) < grid.inflation  # ... on a free cell
+    assert 0.0 < grid.clearance_at(np.array(pocket)) < grid.inflation  # ... in free space
     straight = math.dist(pocket, base.layout.episode.goal)
     assert straight <= base.distance_to_goal(pocket) < 3 * straight
     # on the graph, the distance is the graph's, as before
