@@ -196,9 +196,9 @@ class LossConfig:
     other_dims_weight: float = 0.01  # weight of the other task's (padding) dims: near zero, keeps them ~0
     supervise_padded_chunk: bool = True  # supervise chunk steps padded past an episode's end
     noise_draws: int = 1  # flow-noise draws per sample per step (the backbone runs once for all of them)
-    # Auxiliary keypoint maps: where the sample's objects and the tool centre are in its first camera's
-    # image (OneVLAConfig.keypoint_dim numbers), supervised on the language model's states at that image's
-    # tokens (OneVLA.compute_loss).
+    # Auxiliary keypoint maps: where the sample's objects and the tool centre (manipulation), or the way on
+    # along its path (navigation), are in its first camera's current image (OneVLAConfig.keypoint_dim
+    # numbers), supervised on the language model's states at that image's tokens (OneVLA.compute_loss).
     lambda_keypoints: float = 0.0
     # Training only: per-sample probability that the head's state token gets the mean state (0 after
     # normalisation), so the actions cannot be read off the proprioception and the instruction alone.
@@ -236,7 +236,7 @@ class OneVLAConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     layout: ActionLayout = field(default_factory=ActionLayout)
     # Observation images each task type feeds the model, in this order (checked against every dataset at
-    # load time and every observation): manipulation's first camera carries the keypoint maps, navigation's
+    # load time and every observation): each task's first camera carries its keypoint maps, navigation's
     # first gives the history frames. A config.json of one camera list (`cameras`, written before cameras
     # were per task) reads as manipulation's.
     mani_cameras: tuple[str, ...] = ("third_person",)

@@ -5,13 +5,14 @@
   weighted per dim by the sample's task (its own dims 1, STOP `stop_weight`, the other task's padding dims
   `other_dims_weight`) and by the chunk mask; L_text the next-token cross-entropy over the
   `<text>...</text>` span of embodied samples; L_vlm over the answers of VQA samples, which carry no action
-  loss. L_keypoints supervises where the sample's image keypoints are (its source, target and tool centre
-  in the first camera's image): a linear map of the language model's last hidden state at each image token
-  of that image gives one logit per keypoint, and the softmax over the image's cells is pulled toward a
-  Gaussian around the true position (KL divergence, sigma half a cell). It is a direct signal to find the
-  objects, which the action loss gives only through the few approach steps of an episode, and it lands on
-  the very states the action head cross-attends to. The keypoint estimate is the softmax's expected cell
-  centre. A term with nothing to supervise in a batch is absent (0, never NaN).
+  loss. L_keypoints supervises where the sample's image keypoints are (manipulation: its source, target and
+  tool centre; navigation: where its path goes; `contracts.TASK_KEYPOINT_NAMES`) in its first camera's
+  current image: a linear map of the language model's last hidden state at each image token of that image
+  gives one logit per keypoint (one head for both tasks), and the softmax over the image's cells is pulled
+  toward a Gaussian around the true position (KL divergence, sigma half a cell). It is a direct signal to
+  find the objects (or the way on), which the action loss gives only through the few steps that depend on
+  them, and it lands on the very states the action head cross-attends to. The keypoint estimate is the
+  softmax's expected cell centre. A term with nothing to supervise in a batch is absent (0, never NaN).
 - `sample_actions(obs) -> (T, A)`: the backbone runs once on the prompt ending in `<action>`, the head
   integrates N Euler steps on its cached context. Noise comes from `seed`, so a call is reproducible.
 - `generate(obs) -> (text, actions)`: greedy decoding with the KV cache after `<text>` until `</text>`,
@@ -249,7 +250,7 @@ class OneVLA(nn.Module):
         has_keypoints = batch[B.HAS_KEYPOINTS]
         if self.keypoint_head is not None and cfg.lambda_keypoints > 0 and has_keypoints.any():
             idx = has_keypoints.nonzero().squeeze(1)
-            log_p, centres = self._keypoint_maps(hidden[idx], batch[B.INPUT_IDS][idx])  # (n, cells, K/2)
+            log_p, centres = self._keypoint_maps(hidden[idx], batch[B.INPUT_IDS][idx], batch[B.TASK_IS_NAV][idx])
             target = keypoint_target(batch[B.KEYPOINTS][idx], centres)
             kl = (target * (target.clamp_min(1e-12).log() - log_p.float())).sum(1)  # KL per map (n, K/2)
             out["keypoints"] = (kl.sum(), kl.numel())
@@ -289,26 +290,36 @@ class OneVLA(nn.Module):
     @torch.inference_mode()
     def predict_keypoints(self, obs: Sample | list[Sample]) -> np.ndarray:
         """(K,) for one observation, (B, K) for a list: the keypoint maps' expected cell centres (image
-        units, as `Sample.keypoints`) from the prompt the action pass sees, for manipulation observations
-        (no history frames). Needs a keypoint head (keypoint_dim > 0)."""
+        units, as `Sample.keypoints`) from the prompt the action pass sees. Needs a keypoint head
+        (keypoint_dim > 0)."""
         if self.keypoint_head is None:
             raise ConfigError("this model has no keypoint head (keypoint_dim = 0)")
         samples = [obs] if isinstance(obs, Sample) else list(obs)
         batch = self._to_device(self.processor(samples))
         hidden, _ = self.encode(batch)
-        out = self._keypoints_from_maps(*self._keypoint_maps(hidden, batch[B.INPUT_IDS])).cpu().numpy()
+        maps = self._keypoint_maps(hidden, batch[B.INPUT_IDS], batch[B.TASK_IS_NAV])
+        out = self._keypoints_from_maps(*maps).cpu().numpy()
         return out[0] if isinstance(obs, Sample) else out
 
-    def _keypoint_maps(self, hidden: torch.Tensor, input_ids: torch.Tensor):
+    def _keypoint_maps(self, hidden: torch.Tensor, input_ids: torch.Tensor, is_nav: torch.Tensor):
         """(log-softmax over the cells (B, cells, K/2), cell centres (cells, 2) as (x, y) in [-1, 1]) from
-        the states at the image tokens of each sequence's first camera image: the first `cells` image
-        tokens, since samples with keypoints have no history frames (the processor refuses them)."""
+        the states at the tokens of each sequence's keypoint image (`_keypoint_tokens`)."""
         side = self.config.vision.image_size // self.config.vision.cell
-        is_image = input_ids == self.vlm.config.image_token_id
-        first = is_image & (is_image.cumsum(1) <= side * side)
-        states = hidden[first].view(hidden.shape[0], side * side, -1)
+        states = hidden[self._keypoint_tokens(input_ids, is_nav)].view(hidden.shape[0], side * side, -1)
         log_p = self.keypoint_head(states).float().log_softmax(1)
         return log_p, cell_centres(side, side).to(hidden.device)
+
+    def _keypoint_tokens(self, input_ids: torch.Tensor, is_nav: torch.Tensor) -> torch.Tensor:
+        """(B, L) bool: the image tokens of each sequence's current image of its first camera, the `cells`
+        image tokens after the history frames'. Those are all but the last `cells` per camera of the
+        sample's task: the processor puts the history first and every current image at `image_size`."""
+        cfg = self.config
+        cells = (cfg.vision.image_size // cfg.vision.cell) ** 2
+        is_image = input_ids == self.vlm.config.image_token_id
+        n_cameras = torch.where(is_nav, len(cfg.cameras(TASK_NAVI)), len(cfg.cameras(TASK_MANI)))
+        start = is_image.sum(1) - n_cameras * cells  # (B,) image tokens before the current first camera's
+        rank = is_image.cumsum(1) - start[:, None]  # 1 at that image's first token
+        return is_image & (rank >= 1) & (rank <= cells)
 
     @staticmethod
     def _keypoints_from_maps(log_p: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:

@@ -427,11 +427,6 @@ class OneVLAProcessor:
             kp = np.asarray(s.keypoints, np.float32)
             if kp.shape != (k,):
                 raise ConfigError(f"sample keypoints must have shape ({k},) (keypoint_dim); got {kp.shape}")
-            if s.history:
-                raise ConfigError(
-                    "a sample with keypoints must have no history frames: the keypoint maps read the "
-                    "prompt's first image, which would be a history frame"
-                )
             keypoints[i], has[i] = kp, True
         return {B.KEYPOINTS: torch.from_numpy(keypoints), B.HAS_KEYPOINTS: torch.from_numpy(has)}
 

@@ -69,13 +69,21 @@ STATE_DIM = 14
 CAMERAS = (CAM_THIRD_PERSON, CAM_WRIST)  # manipulation cameras
 NAV_CAMERAS = (CAM_EGO,)
 
-# --- Keypoints: where things are in the image, from sim truth (manipulation datasets; training only) -----
-# (x, y) of the source object's centre, the target object's and the tool centre in the KEYPOINT_CAMERA
-# image, normalised so the image spans [-1, 1] on each axis (x rightward, y downward; the CNN tower's
-# position code uses the same axes). Recorded per frame; no policy observes them.
+# --- Keypoints: where things are in the image, from sim truth (training only) -----------------------------
+# (x, y)s in one camera's image per task, normalised so the image spans [-1, 1] on each axis (x rightward,
+# y downward; the CNN tower's position code uses the same axes). Recorded per frame; no policy observes them.
+# Manipulation: the source object's centre, the target object's and the tool centre in the third-person
+# image. Navigation: the floor points of the shortest path NAV_KEYPOINT_AHEAD metres ahead of the base (the
+# goal where the path is shorter) in the egocentric image, clamped to the image's border when out of view
+# (where the path goes: VLN's progress monitor as a picture). Both tasks have KEYPOINT_DIM of them.
 KEYPOINT_CAMERA = CAM_THIRD_PERSON
 KEYPOINT_NAMES = ("source_x", "source_y", "target_x", "target_y", "tcp_x", "tcp_y")
 KEYPOINT_DIM = len(KEYPOINT_NAMES)
+NAV_KEYPOINT_CAMERA = CAM_EGO
+NAV_KEYPOINT_AHEAD = (1.5, 3.0, 5.0)  # [m] along the path; the floor nearer than 1.25 m is below the view
+NAV_KEYPOINT_NAMES = tuple(f"path_{d:g}m_{axis}" for d in NAV_KEYPOINT_AHEAD for axis in "xy")
+TASK_KEYPOINT_CAMERA = {TASK_MANI: KEYPOINT_CAMERA, TASK_NAVI: NAV_KEYPOINT_CAMERA}
+TASK_KEYPOINT_NAMES = {TASK_MANI: KEYPOINT_NAMES, TASK_NAVI: NAV_KEYPOINT_NAMES}
 # The instruction's gymnasium Text space: printable ASCII with the space (gymnasium's default has none).
 INSTRUCTION_CHARSET = "".join(chr(c) for c in range(32, 127))
 MAX_INSTRUCTION_LEN = 1024  # characters; RxR-style navigation instructions run to about 900

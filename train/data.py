@@ -174,8 +174,8 @@ class TrainData:
         [-augment_px, augment_px] [px] drawn from `rng`, padding by edge replication and cropping back to
         the stored size (DrQ's random shift, `random_shift`); 0 draws nothing and returns stored pixels
         (the frame cache's read-only arrays themselves: copy before writing into them).
-        Embodied samples of datasets with image keypoints carry them (when their camera is the model's first),
-        moved with their image's shift."""
+        Embodied samples of datasets with image keypoints carry them (when their task's keypoint camera,
+        contracts.TASK_KEYPOINT_CAMERA, is the model's first for the task), moved with their image's shift."""
         n = self.size(split, kind)
         if not 0 <= item < n:
             raise IndexError(f"{split} {kind} item {item} out of range [0, {n})")
@@ -202,15 +202,15 @@ class TrainData:
             sample.actions, sample.chunk_mask = chunk, mask.astype(np.float32)
             cot = frame.get(S.COT)
             sample.text = cot if with_text and cot else None
-            if frame.get(S.KEYPOINTS) is not None and cameras[0] == C.KEYPOINT_CAMERA:
+            if frame.get(S.KEYPOINTS) is not None and cameras[0] == C.TASK_KEYPOINT_CAMERA[task_type]:
                 sample.keypoints = np.asarray(frame[S.KEYPOINTS], np.float32)
         if augment_px:
             shifted = {cam: random_shift(img, augment_px, rng) for cam, img in sample.images.items()}
             sample.images = {cam: img for cam, (img, _) in shifted.items()}
             sample.history = [random_shift(img, augment_px, rng)[0] for img in sample.history]
             if sample.keypoints is not None:  # they move with the pixels of their camera's image
-                (dy, dx), (h, w) = shifted[C.KEYPOINT_CAMERA][1], sample.images[C.KEYPOINT_CAMERA].shape[:2]
-                move = np.tile([2 * dx / w, 2 * dy / h], C.KEYPOINT_DIM // 2)  # (x, y) per keypoint
+                (dy, dx), (h, w) = shifted[cameras[0]][1], sample.images[cameras[0]].shape[:2]
+                move = np.tile([2 * dx / w, 2 * dy / h], len(sample.keypoints) // 2)  # (x, y) per keypoint
                 sample.keypoints = (sample.keypoints + move).astype(np.float32)
         return sample
 

@@ -25,7 +25,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from onevla.errors import ConfigError
+from onevla.errors import ConfigError, SceneError
 from onevla.sim import contracts as C
 from onevla.sim.divergence import diverged, warning_counts
 from onevla.sim.env import SimEnv
@@ -277,15 +277,51 @@ class NavEnv(SimEnv):
         grid = self.world.grid
         distance = grid.geodesic(self._field, xy)
         if math.isinf(distance):
-            if self._free_field is None:
-                self._free_field = grid.distance_field(self.layout.episode.goal, inflation=0.0)
-            distance = grid.geodesic(self._free_field, xy)
+            distance = grid.geodesic(self.free_field, xy)
         return distance
 
     @property
     def goal_field(self) -> np.ndarray:
         """Geodesic distance [m] of every grid cell to the episode's goal (inf where unreachable)."""
         return self._field
+
+    @property
+    def free_field(self) -> np.ndarray:
+        """The goal's geodesic distance field over every free cell (no margin), built when first needed."""
+        if self._free_field is None:
+            self._free_field = self.world.grid.distance_field(self.layout.episode.goal, inflation=0.0)
+        return self._free_field
+
+    def image_keypoints(self) -> np.ndarray:
+        """Privileged truth for training: where the shortest path to the goal goes in the egocentric image.
+        The path's floor points C.NAV_KEYPOINT_AHEAD metres along it from the base (the goal where it is
+        shorter), as (x, y) normalised to [-1, 1] (x rightward, y downward) in C.NAV_KEYPOINT_NAMES order:
+        pinhole projection with the camera's pose and field of view, clamped to the border out of view (a
+        point behind the camera to the bottom corner on its side). The path is the graph's string-pulled
+        shortest path, over every free cell where the graph does not reach the base. (6,) float32"""
+        x, y, _ = self.pose()
+        goal = np.asarray(self.layout.episode.goal, float)
+        grid = self.world.grid
+        path = None
+        for distances in (self._field, self.free_field):
+            try:
+                path = grid.shortest_path(distances, (x, y), goal)
+                break
+            except SceneError:
+                continue
+        path = np.array([(x, y), goal]) if path is None else path
+        m, d = self.model, self.data
+        cam = m.camera(C.NAV_KEYPOINT_CAMERA).id
+        R = d.cam_xmat[cam].reshape(3, 3)  # camera axes in world: x right, y up, looking along -z
+        focal = 1.0 / math.tan(math.radians(m.cam_fovy[cam]) / 2)
+        out = []
+        for point in M.point_along(path, C.NAV_KEYPOINT_AHEAD):
+            u, v, w = R.T @ (np.array([point[0], point[1], 0.0]) - d.cam_xpos[cam])
+            if -w > 1e-6:
+                out += [focal * u / -w, -focal * v / -w]
+            else:  # beside or behind the camera
+                out += [1.0 if u >= 0 else -1.0, 1.0]
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
 
     # --- one command on the dynamics ------------------------------------------------------------------
     def _execute(self, command: int) -> None:

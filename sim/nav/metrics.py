@@ -77,11 +77,16 @@ def resample(path: np.ndarray, spacing: float = REFERENCE_SPACING) -> np.ndarray
     if total == 0:
         return path[:1].copy()
     n = max(1, math.ceil(total / spacing))
-    s = np.linspace(0.0, total, n + 1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    x = np.interp(s, cum, path[:, 0])
-    y = np.interp(s, cum, path[:, 1])
-    return np.stack([x, y], axis=1)
+    return point_along(path, np.linspace(0.0, total, n + 1))
+
+
+def point_along(path: np.ndarray, distances) -> np.ndarray:
+    """The points `distances` [m] along a polyline (K, 2) from its first vertex, its last one beyond its
+    end.  (len(distances), 2)"""
+    path = np.asarray(path, float)
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    s = np.asarray(distances, float)
+    return np.stack([np.interp(s, cum, path[:, 0]), np.interp(s, cum, path[:, 1])], axis=1)
 
 
 class DTWAccumulator:

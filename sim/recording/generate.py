@@ -115,11 +115,11 @@ def dataset_spec(config: GenerateConfig) -> S.DatasetSpec:
         cameras = tuple(base.config.cameras)
     finally:
         env.close()
-    keypoints = C.KEYPOINT_NAMES if suite.task_type == C.TASK_MANI else ()
     return S.DatasetSpec(
         suite=suite.name, robot=suite.robot, fps=suite.fps, cameras=cameras, image_size=config.image_size,
         state_dim=C.STATE_DIM, action_dim=C.ACTION_DIM, native_action_dim=suite.native_action_dim,
-        sim_state_dim=n_state, action_names=C.ACTION_NAMES, keypoint_names=keypoints,
+        sim_state_dim=n_state, action_names=C.ACTION_NAMES,
+        keypoint_names=C.TASK_KEYPOINT_NAMES[suite.task_type],
     )  # fmt: skip
 
 

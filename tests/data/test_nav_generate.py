@@ -51,6 +51,16 @@ def test_frames_hold_one_hot_labels_stop_last_and_the_executed_command(dataset):
     assert mask.tolist() == [True, False, False] and chunk[1:, C.NAV_STOP_INDEX].tolist() == [1, 1]
 
 
+def test_frames_hold_where_the_path_runs_in_the_image(dataset):
+    reader = DatasetReader(dataset[0])
+    assert reader.info["features"][S.KEYPOINTS]["names"] == list(C.NAV_KEYPOINT_NAMES)
+    keypoints = reader.episode(0, decode_images=False)[S.KEYPOINTS]
+    assert keypoints.shape[1] == len(C.NAV_KEYPOINT_NAMES) and np.all(np.abs(keypoints) <= 1)
+    # At the goal every point is the goal, under the camera: the bottom of the image, or below it.
+    np.testing.assert_allclose(keypoints[-1, 1::2], 1.0)
+    assert len(np.unique(keypoints[:, 0::2].round(2), axis=0)) > 3  # the way on moves as the base turns
+
+
 def test_vqa_rows_are_house_questions(dataset):
     rows = DatasetReader(dataset[0]).vqa()
     assert rows and {r[S.VQA_QUESTION_TYPE] for r in rows} <= set(NAV_VQA_TYPES)

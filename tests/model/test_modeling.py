@@ -168,8 +168,34 @@ def test_keypoints_are_supervised_with_their_weight_on_action_samples_only():
     assert "loss/keypoints" not in model.compute_loss(model.processor(samples[1:]))[1]
     with pytest.raises(ConfigError, match="keypoints must have shape"):
         model.processor([dataclasses.replace(samples[0], keypoints=np.zeros(4, np.float32))])
-    with pytest.raises(ConfigError, match="no history frames"):  # the maps read the prompt's first image
-        model.processor([dataclasses.replace(samples[0], history=[image(7, 48)])])
+    # A navigation sample with history frames supervises its keypoints on its current frame, beside others.
+    mixed = model.processor([vqa_sample(1), mani_sample(2), _with_keypoints(nav_sample(0, history=3), 3)])
+    assert mixed[B.HAS_KEYPOINTS].tolist() == [False, False, True]
+    assert model.compute_loss(mixed)[1]["loss/keypoints"] > 0
+
+
+def _image_runs(row: torch.Tensor, image_token: int) -> list[list[int]]:
+    """The positions of each image's tokens in one sequence, images in sequence order."""
+    positions = (row == image_token).nonzero().squeeze(1).tolist()
+    runs: list[list[int]] = []
+    for p in positions:
+        if runs and p == runs[-1][-1] + 1:
+            runs[-1].append(p)
+        else:
+            runs.append([p])
+    return runs
+
+
+def test_keypoint_maps_read_the_current_image_of_the_first_camera_after_any_history():
+    model = tiny_model(0, mani_cameras=("third_person", "wrist"))
+    samples = [mani_sample(0, cameras=("third_person", "wrist")), nav_sample(1, history=3), nav_sample(2, 0)]
+    batch = model.processor(samples)
+    chosen = model._keypoint_tokens(batch[B.INPUT_IDS], batch[B.TASK_IS_NAV])
+    image_token = model.vlm.config.image_token_id
+    # The first camera's current image: after its history frames, before any other camera.
+    for row, ids, first_current in zip(chosen, batch[B.INPUT_IDS], (0, 3, 0), strict=True):
+        runs = _image_runs(ids, image_token)
+        assert row.nonzero().squeeze(1).tolist() == runs[first_current]
 
 
 def test_keypoint_target_is_a_map_centred_on_the_keypoint_over_the_image_cells():

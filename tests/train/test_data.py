@@ -182,23 +182,30 @@ def test_augmentation_shifts_each_image_by_its_own_offset_within_the_bound(data)
     assert len(set(offsets)) > 3  # independent offsets per image (history frames too)
 
 
-def test_keypoints_ride_with_embodied_samples_and_move_with_their_image(tmp_path, config, data):
-    written = write_dataset(tmp_path, (5, 6, 4), C.TASK_MANI, keypoints=True)
+@pytest.mark.parametrize("task", [C.TASK_MANI, C.TASK_NAVI])
+def test_keypoints_ride_with_embodied_samples_and_move_with_their_image(tmp_path, config, data, task):
+    written = write_dataset(tmp_path, (5, 6, 4), task, keypoints=True)
     with_keypoints = TrainData([tmp_path], config, val_episodes=0.3, seed=0)
     reader = with_keypoints.readers[0]
+    camera = C.TASK_KEYPOINT_CAMERA[task]
     rng = np.random.default_rng(3)
-    for item in range(with_keypoints.size("train", "mani")):
-        index = int(with_keypoints.items("train", "mani")[item, 1])
-        episode = _episode_of(reader, "mani", index)
+    for item in range(with_keypoints.size("train", task)):
+        index = int(with_keypoints.items("train", task)[item, 1])
+        episode = _episode_of(reader, task, index)
         frame = written[episode][index - reader.episodes[episode][S.EPISODES_FROM]]
-        stored = with_keypoints.sample("train", "mani", item, rng)
+        stored = with_keypoints.sample("train", task, item, rng)
         np.testing.assert_array_equal(stored.keypoints, frame[S.KEYPOINTS])
-        shifted = with_keypoints.sample("train", "mani", item, rng, augment_px=4)
-        dy, dx = _offset(shifted.images[C.KEYPOINT_CAMERA], stored.images[C.KEYPOINT_CAMERA], 4)
-        h, w = stored.images[C.KEYPOINT_CAMERA].shape[:2]
+        shifted = with_keypoints.sample("train", task, item, rng, augment_px=4)
+        dy, dx = _offset(shifted.images[camera], stored.images[camera], 4)
+        h, w = stored.images[camera].shape[:2]
         want = stored.keypoints.reshape(-1, 2) + np.array([2 * dx / w, 2 * dy / h])
         np.testing.assert_allclose(shifted.keypoints.reshape(-1, 2), want, atol=1e-6)
     assert with_keypoints.sample("train", "vqa", 0, rng).keypoints is None  # VQA supervises no keypoints
+
+
+def test_keypoints_need_a_dataset_with_them_and_their_camera_first(tmp_path, data):
+    write_dataset(tmp_path, (5, 6, 4), C.TASK_MANI, keypoints=True)
+    rng = np.random.default_rng(3)
     assert data.sample("train", "mani", 0, rng).keypoints is None  # a dataset without them
     wrist_first = tiny_config(mani_cameras=(C.CAM_WRIST, C.CAM_THIRD_PERSON))  # the maps read the first one
     assert (

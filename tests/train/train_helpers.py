@@ -31,10 +31,13 @@ def write_dataset(
 ) -> list[list[dict]]:
     """A dataset of episodes of `lengths` frames, all of `task_type`, episode i from seed `seed + i`, with
     VQA rows on every other frame. `empty_cot_every` > 0 blanks the chain of thought of every n-th frame;
-    `keypoints` adds random image keypoints to every frame. A navigation dataset is r2r's and records the
-    egocentric camera, as the navigation suites do; a manipulation one is Bridge's, with two cameras.
+    `keypoints` adds random image keypoints (the task's) to every frame. A navigation dataset is r2r's and
+    records the egocentric camera, as the navigation suites do; a manipulation one is Bridge's, with two
+    cameras.
     Returns the frames written, one list per episode."""
-    spec = dataclasses.replace(TINY_SPEC, keypoint_names=C.KEYPOINT_NAMES) if keypoints else TINY_SPEC
+    spec = TINY_SPEC
+    if keypoints:
+        spec = dataclasses.replace(spec, keypoint_names=C.TASK_KEYPOINT_NAMES[task_type])
     if task_type == C.TASK_NAVI:
         spec = dataclasses.replace(spec, suite="r2r", robot="diffdrive", cameras=(C.CAM_EGO,))
     writer = DatasetWriter(root, spec)
