@@ -250,7 +250,8 @@ class OneVLA(nn.Module):
         has_keypoints = batch[B.HAS_KEYPOINTS]
         if self.keypoint_head is not None and cfg.lambda_keypoints > 0 and has_keypoints.any():
             idx = has_keypoints.nonzero().squeeze(1)
-            log_p, centres = self._keypoint_maps(hidden[idx], batch[B.INPUT_IDS][idx], batch[B.TASK_IS_NAV][idx])
+            tokens, is_nav = batch[B.INPUT_IDS][idx], batch[B.TASK_IS_NAV][idx]
+            log_p, centres = self._keypoint_maps(hidden[idx], tokens, is_nav)  # (n, cells, K/2)
             target = keypoint_target(batch[B.KEYPOINTS][idx], centres)
             kl = (target * (target.clamp_min(1e-12).log() - log_p.float())).sum(1)  # KL per map (n, K/2)
             out["keypoints"] = (kl.sum(), kl.numel())
