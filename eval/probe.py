@@ -23,7 +23,10 @@ episodes it would stop at the expert's stop step and how many earlier, and its r
 against its largest before it (a threshold can only work where the goal scores highest). It also calibrates
 that threshold: the STOP score that, under `--checkpoint.stop-threshold` (STOP when the score reaches it,
 else the best other command), makes the most episodes stop at the goal and not before on these paths. Take
-it from `--split val_seen` (never from val_unseen, which it would then be tuned on).
+it from `--split val_seen` (never from val_unseen, which it would then be tuned on). Where the checkpoint
+has a keypoint head, it also gives its maps' RMS error at every state against the env's `image_keypoints()`
+(where the shortest path runs 1.5, 3 and 5 m ahead in the egocentric image), beside the error of always
+guessing those points' mean over the same states: a map that reads the way on scores below that guess.
 """
 
 import itertools
@@ -129,14 +132,21 @@ def _probe_bridge(config: ProbeConfig, policy, env) -> dict:
         to_source.append(u.object_pose(u.task.source)[0][:2] - tcp)
         to_target.append(u.object_pose(u.task.target)[0][:2] - tcp)
         if model.keypoint_head is not None:
-            errors.append((model.predict_keypoints(sample) - u.image_keypoints()).reshape(-1, 2))
+            errors.append(model.predict_keypoints(sample) - u.image_keypoints())
     fit = fit_first_action(np.array(actions), np.array(to_source), np.array(to_target))
     row = {f"{k}_mm": round(v * 1000, 2) for k, v in fit.items()} | {"episodes": config.episodes}
     if errors:
-        rms = np.sqrt((np.array(errors, float) ** 2).sum(-1).mean(0)) * half_px  # per keypoint
-        names = [n.removesuffix("_x") for n in C.KEYPOINT_NAMES[::2]]  # source, target, tcp
-        row["keypoint_rms_px"] = dict(zip(names, np.round(rms, 2).tolist(), strict=True))
+        row["keypoint_rms_px"] = keypoint_rms_px(errors, C.TASK_MANI, half_px)  # source, target, tcp
     return row
+
+
+def keypoint_rms_px(errors, task: str, half_px: float) -> dict[str, float]:
+    """{keypoint: RMS error in pixels} over `errors` ((N, K) or N arrays (K,), image units, in `task`'s
+    keypoint order, C.TASK_KEYPOINT_NAMES), named without their "_x" suffix."""
+    pairs = np.array(errors, float).reshape(len(errors), -1, 2)
+    rms = np.sqrt((pairs**2).sum(-1).mean(0)) * half_px
+    names = [n.removesuffix("_x") for n in C.TASK_KEYPOINT_NAMES[task][::2]]
+    return dict(zip(names, np.round(rms, 2).tolist(), strict=True))
 
 
 def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
@@ -147,8 +157,12 @@ def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
     (shares of episodes it names STOP at the expert's stop step, and at some step before it), "p_stop_goal"
     and "p_stop_before" (its raw STOP score at the stop step and its largest before, averaged over the
     episodes), "goal_scores_highest" (share of episodes whose stop step has the largest STOP score),
-    "stop_threshold" and "threshold_stop_at_goal" (`calibrate_stop_threshold` on these episodes)}."""
+    "stop_threshold" and "threshold_stop_at_goal" (`calibrate_stop_threshold` on these episodes)}; with a
+    keypoint head also "keypoint_rms_px" and "keypoint_rms_px_mean" (`keypoint_rms_px` of its maps and of
+    the truth's mean over these states)."""
     expert = get_suite(config.suite).make_expert(env.unwrapped, 0.0, 0.0)
+    model = policy.model
+    predicted, truth = [], []  # keypoints at every state, with a keypoint head
     confusion = np.zeros((len(C.NAV_COMMANDS), len(C.NAV_COMMANDS)), int)
     at_goal = early = highest = 0
     p_goal, p_before = [], []
@@ -160,6 +174,9 @@ def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
         terminated = truncated = False
         while not (terminated or truncated):
             step = expert.act(obs)
+            if model.keypoint_head is not None:  # before act(), which moves the frame history on
+                predicted.append(model.predict_keypoints(policy.observation_sample(obs)))
+                truth.append(env.unwrapped.image_keypoints())
             command = C.nav_command(policy.act(obs))  # the checkpoint sees every state the expert reaches
             confusion[step.command, command] += 1
             stop_scores.append(float(policy.last_raw[C.NAV_STOP_INDEX]))
@@ -178,6 +195,14 @@ def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
     recall = {name: _share(confusion[i, i], given[i]) for i, name in enumerate(C.NAV_COMMANDS)}
     finite_before = [p for p in p_before if np.isfinite(p)]
     threshold, threshold_share = calibrate_stop_threshold(p_goal, p_before)
+    keypoints = {}
+    if truth:
+        half_px = model.config.vision.image_size / 2
+        truth = np.array(truth, float)
+        keypoints = {
+            "keypoint_rms_px": keypoint_rms_px(np.array(predicted) - truth, C.TASK_NAVI, half_px),
+            "keypoint_rms_px_mean": keypoint_rms_px(truth.mean(0) - truth, C.TASK_NAVI, half_px),
+        }
     return {
         "episodes": config.episodes,
         "steps": int(confusion.sum()),
@@ -191,6 +216,7 @@ def _probe_navigation(config: ProbeConfig, policy, env) -> dict:
         "goal_scores_highest": _share(highest, len(p_goal)),
         "stop_threshold": threshold,
         "threshold_stop_at_goal": threshold_share,
+        **keypoints,
     }
 
 
@@ -241,6 +267,11 @@ def _summary(row: dict) -> str:
                     f"; --checkpoint.stop-threshold {row['stop_threshold']} would stop at the goal and not "
                     f"before in {_percent(row['threshold_stop_at_goal'])}"
                 )
+        if "keypoint_rms_px" in row:
+            line += "; keypoint RMS " + ", ".join(
+                f"{name} {rms} px (the mean's {row['keypoint_rms_px_mean'][name]})"
+                for name, rms in row["keypoint_rms_px"].items()
+            )
         return line
     line = f"a = {row['a_mm']:.1f} mm, b = {row['b_mm']:.1f} mm, c = {row['c_mm']:.1f} mm"
     if "keypoint_rms_px" in row:

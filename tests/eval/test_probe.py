@@ -64,6 +64,7 @@ def test_a_navigation_checkpoint_is_probed_along_the_experts_paths(tmp_path):
     assert env_id in get_suite("r2r").env_ids and row["episodes"] == 3
     # The probe executes the expert's commands only: its rows count exactly the expert's own episodes.
     expert_counts = np.zeros(len(C.NAV_COMMANDS), int)
+    truth = []  # where the path runs ahead at every state the expert visits
     env = make(env_id, split="val_seen", image_size=28)
     expert = get_suite("r2r").make_expert(env.unwrapped, 0.0, 0.0)
     for seed in range(3):
@@ -73,6 +74,7 @@ def test_a_navigation_checkpoint_is_probed_along_the_experts_paths(tmp_path):
         while not done:
             step = expert.act(obs)
             expert_counts[step.command] += 1
+            truth.append(env.unwrapped.image_keypoints())
             obs, _, terminated, truncated, _ = env.step(step.action)
             done = terminated or truncated
     env.close()
@@ -87,6 +89,14 @@ def test_a_navigation_checkpoint_is_probed_along_the_experts_paths(tmp_path):
     assert np.isfinite(row["p_stop_goal"]) and np.isfinite(row["p_stop_before"])
     assert row["stop_threshold"] is None or 0 < row["stop_threshold"] < 1
     assert 0 <= row["threshold_stop_at_goal"] <= 1
+    # The tiny preset has a keypoint head: its maps are scored against the path's keypoints at every state,
+    # beside always guessing their mean (the RMS of the truth about its mean, 16 px to the model's unit).
+    names = ["path_1.5m", "path_3m", "path_5m"]
+    assert list(row["keypoint_rms_px"]) == names and list(row["keypoint_rms_px_mean"]) == names
+    truth = np.array(truth).reshape(len(truth), 3, 2)
+    spread = np.sqrt(((truth - truth.mean(0)) ** 2).sum(-1).mean(0)) * 16
+    assert list(row["keypoint_rms_px_mean"].values()) == pytest.approx(spread, abs=0.01)
+    assert all(0 <= v < 2 * np.sqrt(2) * 16 for v in row["keypoint_rms_px"].values())  # 32 px image
 
 
 def test_the_calibrated_stop_threshold_stops_the_most_episodes_at_their_goal_and_not_before():
