@@ -1,7 +1,9 @@
 """`onevla ablate`: the paper's two ablations on our benchmark, one command.
 
 Arms, each trained for the same total steps on the same datasets with the same seed (only the curriculum
-differs), then evaluated closed loop on every suite whose task it trained:
+differs) and with the paper's co-training (VQA in every stage, chain of thought in stage 3, whatever the
+preset's own recipe: the curriculum Table 3 ablates is the paper's), then evaluated closed loop on every
+suite whose task it trained:
 - `mani`: manipulation only (`--tasks mani`), evaluated on Bridge;
 - `navi`: navigation only (`--tasks navi`), evaluated on the navigation suites in the data (r2r, rxr);
 - `both`: the joint model through the three stages (stage 2's 6:4 navigation:manipulation mix), on all;
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 from onevla import outdir
 from onevla.errors import ConfigError
 from onevla.sim import contracts as C
-from onevla.train.config import BOTH_TASKS
+from onevla.train.config import BOTH_TASKS, PAPER_CO_TRAINING
 
 ARMS = {  # arm -> (TrainConfig.tasks, single_stage)
     C.TASK_MANI: (C.TASK_MANI, False),
@@ -68,8 +70,9 @@ def ablate(config: AblateConfig) -> dict:
     from onevla.tools.study import Arm, Study, run_study
 
     arms = tuple(Arm(arm, train={"tasks": ARMS[arm][0], "single_stage": ARMS[arm][1]}) for arm in config.arms)
+    train = {"preset": config.preset, **PAPER_CO_TRAINING}
     study = Study(title="Ablations", data=config.data, arms=arms, steps=config.steps, seed=config.seed,
-                  train={"preset": config.preset}, episodes=config.episodes, max_steps=config.max_steps,
+                  train=train, episodes=config.episodes, max_steps=config.max_steps,
                   acting={"execute": config.execute, "num_steps": config.denoise_steps})  # fmt: skip
     return run_study(study, config.out, config.workers, stem=STEM, note=NOTE)["results"]
 

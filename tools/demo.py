@@ -2,8 +2,9 @@
 
 1. record demonstrations with the scripted experts: Bridge (DART-perturbed) into `OUT/data`, R2R and RxR
    (the shortest-path expert with random commands mixed in) into `OUT/data-r2r` and `OUT/data-rxr`;
-2. train one tiny OneVLA on all of them through the paper's three stages (stage 1 manipulation + VQA,
-   stage 2 adds navigation at 6:4 navigation:manipulation, stage 3 adds chain-of-thought) into `OUT/train`;
+2. train one tiny OneVLA on all of them through the paper's three stages with the tiny preset's recipe
+   (stage 1 manipulation, stage 2 adds navigation at 6:4 navigation:manipulation, stage 3 the same mix: the
+   preset trains no VQA or chain-of-thought samples, train/config.py) into `OUT/train`;
 3. evaluate the one checkpoint closed loop on both suites beside the blind policy (the same checkpoint,
    images blanked), the expert and random actions: Bridge on the benchmark split (24 configurations per
    task) under SimplerEnv's protocol (`--protocol simpler`: its caps 60/60/60/120 and grasp test;

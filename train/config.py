@@ -197,8 +197,10 @@ class TrainConfig:
     grad_clip: float = 1.0  # max global grad norm (0: off)
     ema_decay: float | None = None  # EMA of the weights, saved beside the raw ones (0: off)
     nav_share: float = 0.6  # navigation's share of embodied samples when both tasks train (6:4)
-    vqa_share: float = 0.1  # VQA's share of all samples in every stage (0: none)
-    cot_prob: float = 0.5  # stage 3: probability an embodied sample carries its chain of thought
+    # VQA's share of all samples in every stage (0: none), and stage 3's probability that an embodied sample
+    # carries its chain of thought; None: the preset's (tiny 0 and 0, small and paper the paper's mix).
+    vqa_share: float | None = None
+    cot_prob: float | None = None
     stage_fractions: tuple[float, float, float] = (0.4, 0.3, 0.3)  # share of steps of stages 1, 2, 3
     augment_px: int = 4  # +-px random shift of every training image (DrQ); 0: off
     frame_cache_mb: int = FRAME_CACHE_MB  # [MiB] decoded images held per process (fits the demo); 0: off
@@ -243,7 +245,7 @@ class TrainConfig:
             if value is not None and value < 0:
                 raise ConfigError(f"{name} must be >= 0; got {value}")
         for name in ("nav_share", "vqa_share", "cot_prob", "min_lr_ratio"):
-            if not 0 <= getattr(self, name) <= 1:
+            if getattr(self, name) is not None and not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"{name} must be in [0, 1]; got {getattr(self, name)}")
         if self.vqa_share == 1:
             raise ConfigError("vqa_share must be below 1: some samples must train actions")
@@ -298,22 +300,26 @@ class TrainConfig:
 # on a CPU: 4 noise draws, 100 warm-up steps, EMA, grad clip 1); the backbone trains at a
 # lower rate than the head (at the head's rate the random-init language model's features move faster than
 # the head can follow). tiny's batch 16: at equal minutes half of batch 32 won on Bridge at 25 and at 40
-# minutes (docs/experiments.md, the recipe study); its 4500 steps are about an hour of Bridge on 2 cores.
+# minutes (docs/experiments.md, the recipe study). tiny trains only action samples (no VQA, no chain of
+# thought): at the hour's minutes they scored 49.0 % on Bridge against the paper's co-training's 42.7
+# (studies/hour-actions.toml), and its 5450 steps are those minutes (about an hour on 2 cores); small and
+# paper keep the paper's mix (PAPER_CO_TRAINING), which `--vqa-share 0.1 --cot-prob 0.5` gives tiny.
 # paper: the OneVLA paper's fine-tuning rates for a pretrained backbone. lambda_keypoints: tiny/small learn
 # to find objects from a direct signal (a KL divergence per keypoint map, a few nats at init, so weight 1
 # puts it beside the action loss); the paper preset trains as the paper does, without it.
 # `model`: values for the model's fields (loss.noise_draws, loss.lambda_keypoints), over the model preset's
 # and under the command line's.
+PAPER_CO_TRAINING = dict(vqa_share=0.1, cot_prob=0.5)  # the paper's VQA share and stage 3's chain of thought
 TRAIN_PRESETS: dict[str, dict] = {
-    "tiny": dict(steps=4500, batch_size=16, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
+    "tiny": dict(steps=5450, batch_size=16, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
                  lr_head=1e-3, warmup_steps=100, ema_decay=0.999, val_every=500, save_every=500,
-                 model={"loss": {"noise_draws": 4, "lambda_keypoints": 1.0}}),
+                 vqa_share=0.0, cot_prob=0.0, model={"loss": {"noise_draws": 4, "lambda_keypoints": 1.0}}),
     "small": dict(steps=10000, batch_size=64, lr_language_model=3e-4, lr_merger=6e-4, lr_vision=6e-4,
                   lr_head=6e-4, warmup_steps=300, ema_decay=0.999, val_every=1000, save_every=1000,
-                  model={"loss": {"noise_draws": 4, "lambda_keypoints": 1.0}}),
+                  **PAPER_CO_TRAINING, model={"loss": {"noise_draws": 4, "lambda_keypoints": 1.0}}),
     "paper": dict(steps=30000, batch_size=256, lr_language_model=4e-5, lr_merger=1e-5, lr_vision=1e-5,
                   lr_head=1e-4, warmup_steps=1000, ema_decay=0.9999, val_every=2000, save_every=2000,
-                  model={"loss": {"noise_draws": 4, "lambda_keypoints": 0.0}}),
+                  **PAPER_CO_TRAINING, model={"loss": {"noise_draws": 4, "lambda_keypoints": 0.0}}),
 }  # fmt: skip
 
 

@@ -9,7 +9,7 @@ import tyro
 
 from onevla.errors import ConfigError
 from onevla.model.config import config_to_dict, make_config
-from onevla.train.config import TRAIN_PRESETS, TrainConfig, dotted, model_overrides
+from onevla.train.config import TRAIN_PRESETS, TrainConfig, dotted, model_overrides, stages
 
 
 @pytest.mark.parametrize("second", ["runs/d", "./runs/d/", "runs/x/../d"])
@@ -67,6 +67,23 @@ def test_unset_model_fields_take_the_presets_values(tmp_path):
     resolved = config.resolved()  # every field filled
     assert resolved.model.head.horizon == 8 and resolved.model.backbone.hidden_size == 512
     assert resolved.model_config() == model
+
+
+def test_the_tiny_preset_trains_only_action_samples_and_the_paper_preset_co_trains(tmp_path):
+    """tiny: no VQA and no chain of thought (the recipe study's hour); small and paper: the paper's mix. Each
+    is the preset's default, and a flag on the command line sets it back."""
+    out = ["--out", str(tmp_path / "run")]
+    tiny = tyro.cli(TrainConfig, args=out).resolved()
+    assert (tiny.vqa_share, tiny.cot_prob) == (0.0, 0.0)
+    assert [s.name for s in stages(dataclasses.replace(tiny, tasks="mani"))] == ["1-mani", "2-mani", "3-mani"]
+    small = tyro.cli(TrainConfig, args=[*out, "--preset", "small"]).resolved()
+    assert (small.vqa_share, small.cot_prob) == (0.1, 0.5)
+    paper = TRAIN_PRESETS["paper"]  # its config needs the 3B weights' directory
+    assert (paper["vqa_share"], paper["cot_prob"]) == (0.1, 0.5)
+    tiny_cot = tyro.cli(TrainConfig, args=[*out, "--vqa-share", "0.1", "--cot-prob", "0.5"]).resolved()
+    assert (tiny_cot.vqa_share, tiny_cot.cot_prob) == (0.1, 0.5)
+    with pytest.raises(ConfigError, match="cot_prob must be in"):
+        TrainConfig(out=str(tmp_path / "run"), cot_prob=1.5)
 
 
 def test_onevla_train_builds_qwens_vit_on_the_tiny_preset_when_asked(monkeypatch, tmp_path):

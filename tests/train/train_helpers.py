@@ -58,13 +58,16 @@ def write_dataset(
 
 def train_config(datasets, out, model: dict | None = None, **overrides):
     """A 4-step tiny training run on `datasets` into `out` (32 px images of both tiny-dataset cameras,
-    checkpoints every 2 steps, one thread, no validation or TensorBoard): the trainer tests' baseline, with
-    `overrides` and the model fields `model` (nested as make_config takes them, each section whole)."""
+    checkpoints every 2 steps, one thread, no validation or TensorBoard), with the paper's co-training (VQA
+    and chain of thought, which the tiny preset leaves out) so every kind of sample trains: the trainer tests'
+    baseline, with `overrides` and the model fields `model` (nested as make_config takes them, each section
+    whole)."""
     from onevla.train.config import TrainConfig, model_overrides
 
     base = dict(
         preset="tiny", data=datasets, out=str(out), steps=4, batch_size=4, save_every=2, val_every=0,
         log_every=1, val_episodes=0.25, warmup_steps=1, progress=False, tensorboard=False, threads=1,
+        vqa_share=0.1, cot_prob=0.5,
     )  # fmt: skip
     fields = {"vision": {"image_size": 32}, "mani_cameras": ("third_person", "wrist"), **(model or {})}
     return TrainConfig(**{**base, **overrides}, model=model_overrides(**fields))
