@@ -44,6 +44,12 @@ what it planned; an arm added later is timed beside the first planned run again 
 Calibrate on idle cores: a job beside it skews the plan (the table's minutes column shows what each arm
 really got).
 
+Against an earlier study: `reference = "runs/study/<file>/<arm>"` (an arm directory of another study, its
+eval-<key>/ inside) pairs every arm against that arm's episodes instead of the first arm's, and its rates
+head the table, so a lever measured in another session is compared on the same configurations. Its
+evaluations must be this study's (suite, split, randomisation, episodes, protocol, cap, seed, acting): a
+difference is a ConfigError before any training; an evaluation it lacks is left out of its row.
+
 Everything resumes: rerunning the command after a kill, or with more arms, trains and evaluates only what
 is not done. `onevla ablate` is the study of the paper's two ablations, with its arms fixed.
 """
@@ -74,7 +80,11 @@ GENERALISATION = {  # task type -> where `eval.generalisation` also evaluates
     C.TASK_NAVI: {"split": "val_seen"},
 }
 TYPES = {"title": str, "steps": int, "minutes": (int, float), "seed": int, "episodes": int, "max_steps": int,
-         "protocol": str, "generalisation": bool}  # fmt: skip
+         "protocol": str, "generalisation": bool, "reference": str}  # fmt: skip
+# The fields of an evaluation's config.json that must agree for its episodes to pair with another's
+COMPARABLE = ("suite", "split", "randomization", "episodes", "protocol", "max_steps_by_task", "turn_deg",
+              "image_size", "seed", "checkpoint")  # fmt: skip
+NOT_COMPARED = ("device", "threads")  # acting fields that do not change an episode
 TYPE_NAMES = {str: "a string", int: "an integer", (int, float): "a number", bool: "true or false"}
 ARM_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
@@ -106,6 +116,7 @@ class Study:
     max_steps: int | None = None  # episode cap of every evaluation; None: the protocol's
     generalisation: bool = False  # also the train split at `full` (Bridge) and val_seen (navigation)
     suites: tuple[str, ...] = ()  # evaluate only these suites; empty: every suite an arm trains
+    reference: str | None = None  # an earlier study's arm directory to pair against (None: the first arm)
 
     def __post_init__(self):
         for name, kind in TYPES.items():
@@ -186,7 +197,7 @@ def load_study(path: str | Path) -> Study:
         values = _listed(tomllib.loads(path.read_text()))
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"study file {path} is not valid TOML: {e}") from None
-    top = ("title", "data", "steps", "minutes", "seed", "train", "acting", "eval", "arms")
+    top = ("title", "data", "steps", "minutes", "seed", "reference", "train", "acting", "eval", "arms")
     _unknown(values, top, f"study file {path}")
     evaluation = values.get("eval", {})
     _unknown(evaluation, EVAL_FIELDS, f"study file {path}, [eval]")
@@ -199,8 +210,8 @@ def load_study(path: str | Path) -> Study:
     try:
         return Study(title=values.get("title", path.stem), data=values.get("data", ()), arms=tuple(arms),
                      steps=values.get("steps"), minutes=values.get("minutes"), seed=values.get("seed", 0),
-                     train=values.get("train", {}), acting=values.get("acting", {}),
-                     **evaluation)  # fmt: skip
+                     reference=values.get("reference"), train=values.get("train", {}),
+                     acting=values.get("acting", {}), **evaluation)  # fmt: skip
     except ConfigError as e:
         raise ConfigError(f"study file {path}: {e}") from None
 
@@ -387,8 +398,7 @@ def run_study(
     """Train and evaluate every arm (of `only` when it names some) not yet done; write OUT/<stem>.md, .png and
     .json; return the record ({"arms": each arm's run, steps and minutes, "results": arm -> evaluation ->
     rates}). At equal minutes every arm is planned at the first call, `only` or not."""
-    from onevla.eval.evaluate import EvalConfig, evaluate
-    from onevla.train import checkpoint_layout as layout
+    from onevla.eval.evaluate import evaluate
     from onevla.train.trainer import train_to_end
 
     out = Path(out)
@@ -400,32 +410,90 @@ def run_study(
     run_of = {arm.name: runs.setdefault(_training_key(configs[arm.name]), out / arm.name / "train")
               for arm in study.arms}  # fmt: skip
     first = {run.parent.name: configs[run.parent.name] for run in runs.values()}
+    reference = reference_record(study, judged, workers)  # checked before anything trains
     steps_of = planned_steps(study, first, plan, plan_path, out / "calibration")
     record: dict = {"study": dataclasses.asdict(study), "arms": {}, "results": {}}
+    if reference is not None:
+        record["reference"] = reference
     for arm in (a for a in study.arms if not only or a.name in only):
         run, steps = run_of[arm.name], steps_of[run_of[arm.name].parent.name]
         config = dataclasses.replace(configs[arm.name], out=str(run), steps=steps)
         print(f"\nstudy: arm {arm.name}: {steps} steps in {run} (skipped when done)", flush=True)
         train_to_end(config)
-        seconds = layout.read_train_state(layout.last_checkpoint(run))[layout.TRAIN_SECONDS]
-        record["arms"][arm.name] = {"run": str(run), "steps": steps, "minutes": seconds / 60,
+        record["arms"][arm.name] = {"run": str(run), "steps": steps, "minutes": trained(run)[1],
                                     "samples": steps * config.resolved().batch_size,
                                     "differs": differs(arm)}  # fmt: skip
         results = record["results"][arm.name] = {}
         for key, suite, where in judged[arm.name]:
             print(f"\nstudy: evaluating arm {arm.name} on {_label(key)}", flush=True)
-            protocol = study.protocol if get_suite(suite).task_type == C.TASK_MANI else None
-            evaluation = EvalConfig(policy=(f"checkpoint:{run}",), suite=suite, episodes=study.episodes,
-                                    max_steps=study.max_steps, workers=workers, protocol=protocol,
-                                    checkpoint=acting_config(study, arm),
-                                    out=str(eval_dir(out, arm.name, key)), **where)  # fmt: skip
+            evaluation = eval_config(study, arm, f"checkpoint:{run}", suite, where,
+                                     eval_dir(out, arm.name, key), workers)  # fmt: skip
             results[key] = suite_rates(evaluate(evaluation))
     record["paired"] = paired_results(study, out, record["results"])
     table = study_table(study, record, note)
     outdir.write_atomic(out / f"{stem}.md", table)
-    plot_study(record["results"], out / f"{stem}.png")
+    shown = {reference_label(study): reference["results"]} if reference is not None else {}
+    plot_study({**shown, **record["results"]}, out / f"{stem}.png")
     outdir.write_atomic(out / f"{stem}.json", json.dumps(record, indent=1) + "\n")
     print("\n" + table)
+    return record
+
+
+def eval_config(study: Study, arm: Arm, policy: str, suite: str, where: dict, out: Path, workers: int):
+    """The EvalConfig of `policy` (arm `arm`'s checkpoint) on `suite` at `where` (split, randomisation)."""
+    from onevla.eval.evaluate import EvalConfig
+
+    protocol = study.protocol if get_suite(suite).task_type == C.TASK_MANI else None
+    return EvalConfig(policy=(policy,), suite=suite, episodes=study.episodes, max_steps=study.max_steps,
+                      workers=workers, protocol=protocol, checkpoint=acting_config(study, arm), out=str(out),
+                      **where)  # fmt: skip
+
+
+def trained(run: Path) -> tuple[int | None, float | None]:
+    """(steps, minutes) the run in `run` has trained by its last checkpoint; (None, None) without one."""
+    from onevla.train import checkpoint_layout as layout
+
+    last = layout.last_checkpoint(run)
+    if last is None:
+        return None, None
+    state = layout.read_train_state(last)
+    return state["step"], state[layout.TRAIN_SECONDS] / 60
+
+
+def _compared(record: dict) -> dict:
+    """The COMPARABLE fields of an evaluation's config.json, acting without its NOT_COMPARED fields."""
+    out = {name: record.get(name) for name in COMPARABLE}
+    out["checkpoint"] = {k: v for k, v in (out["checkpoint"] or {}).items() if k not in NOT_COMPARED}
+    return out
+
+
+def reference_record(study: Study, judged: dict, workers: int) -> dict | None:
+    """The study's reference arm (None without one): {"dir", "results": key -> its rates on each of this
+    study's evaluations it has, "steps", "minutes"}. An evaluation of it that would not pair with this
+    study's (another split, cap, seed, acting, ...: COMPARABLE) is a ConfigError naming the field."""
+    from onevla.eval.report import EPISODES_FILE
+
+    if study.reference is None:
+        return None
+    ref = Path(study.reference)
+    if not ref.is_dir():
+        raise ConfigError(f"reference {ref}: no such directory; give an arm directory of an earlier study "
+                          "(runs/study/<file>/<arm>, its eval-<key>/ inside)")  # fmt: skip
+    steps, minutes = trained(ref / "train")
+    record: dict = {"dir": str(ref), "results": {}, "steps": steps, "minutes": minutes}
+    wanted = {key: (suite, where) for evals in judged.values() for key, suite, where in evals}
+    for key, (suite, where) in wanted.items():
+        done = eval_dir(ref.parent, ref.name, key)
+        if not all((done / name).is_file() for name in ("config.json", "summary.json", EPISODES_FILE)):
+            continue  # not evaluated there: left out of its row
+        ours = _compared(eval_config(study, Arm("reference"), "expert", suite, where, done, workers).record())
+        theirs = _compared(json.loads((done / "config.json").read_text()))
+        differ = [name for name in COMPARABLE if ours[name] != theirs[name]]
+        if differ:
+            name = differ[0]
+            raise ConfigError(f"reference {ref}: its {done.name} has {name} {theirs[name]!r} where this "
+                              f"study's has {ours[name]!r}: their episodes would not pair")  # fmt: skip
+        record["results"][key] = suite_rates(json.loads((done / "summary.json").read_text()))
     return record
 
 
@@ -435,22 +503,29 @@ def eval_dir(out: Path, arm: str, key: str) -> Path:
 
 
 def paired_results(study: Study, out: Path, results: dict) -> dict:
-    """arm -> evaluation key -> `paired_sign_test` of its episodes against the study's first arm (the
-    reference) on the same configurations, for every evaluation both have finished."""
+    """arm -> evaluation key -> `paired_sign_test` of its episodes against the reference's (the study's
+    `reference` arm, else its first arm) on the same configurations, for every evaluation both have
+    finished."""
     from onevla.eval.report import EPISODES_FILE, EpisodeLog, paired_sign_test
 
-    def episodes(arm: str, key: str) -> list[dict]:
-        path = eval_dir(out, arm, key) / EPISODES_FILE
+    def episodes(arm_dir: Path, key: str) -> list[dict]:
+        path = eval_dir(arm_dir.parent, arm_dir.name, key) / EPISODES_FILE
         return list(EpisodeLog(path).finished().values()) if path.is_file() else []
 
-    reference = study.arms[0].name
+    reference = Path(study.reference) if study.reference is not None else out / study.arms[0].name
     paired: dict = {}
     for arm, per_eval in results.items():
-        for key in per_eval if arm != reference else ():
-            first, other = episodes(reference, key), episodes(arm, key)
+        for key in per_eval if out / arm != reference else ():
+            first, other = episodes(reference, key), episodes(out / arm, key)
             if first and other:
                 paired.setdefault(arm, {})[key] = paired_sign_test(first, other)
     return paired
+
+
+def reference_label(study: Study) -> str | None:
+    """The table's and plot's name of the study's reference arm: its study directory and arm
+    ("hour-actions/actions-only"), never an arm's name (those hold no '/'); None without one."""
+    return None if study.reference is None else "/".join(Path(study.reference).parts[-2:])
 
 
 def _cell(rates: dict | None, key: str) -> str:
@@ -480,7 +555,11 @@ def study_table(study: Study, record: dict, note: str = "") -> str:
                     if any(metric in per_arm.get(k, {}) for per_arm in results.values())]  # fmt: skip
     paired = record.get("paired", {})
     paired_keys = [k for k in keys if any(k in per_arm for per_arm in paired.values())]
-    reference = study.arms[0].name
+    reference = reference_label(study) or study.arms[0].name
+    lines = [(arm, per_eval, record["arms"][arm]) for arm, per_eval in results.items()]
+    if "reference" in record:  # an earlier study's arm heads the table
+        ref = record["reference"]
+        lines.insert(0, (reference, ref["results"], {**ref, "differs": f"the reference: {ref['dir']}"}))
     budget = f"{study.steps} steps each" if study.steps else f"{study.minutes:g} training minutes each"
     preset = study.train.get("preset", "tiny")
     protocol = f", protocol {study.protocol}" if study.protocol else ""
@@ -493,11 +572,11 @@ def study_table(study: Study, record: dict, note: str = "") -> str:
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
     ]
-    for arm, per_eval in results.items():
-        meta = record["arms"][arm]
+    for arm, per_eval, meta in lines:
         cells = [_cell(per_eval.get(k), metric) for k, metric, _ in columns]
         cells += [_paired_cell(paired.get(arm, {}).get(k)) for k in paired_keys]
-        cells += [str(meta["steps"]), f"{meta['minutes']:.1f}", meta["differs"]]
+        minutes = "-" if meta["minutes"] is None else f"{meta['minutes']:.1f}"
+        cells += [str(meta["steps"] or "-"), minutes, meta["differs"]]
         rows.append(f"| {arm} | " + " | ".join(cells) + " |")
     legend = (
         "Success rates in %, closed loop (Bridge: the benchmark split; navigation: val_unseen; in brackets "

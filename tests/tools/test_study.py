@@ -143,6 +143,35 @@ augment_px = 0
     assert trained == []
 
 
+def test_a_reference_arm_of_an_earlier_study_heads_the_table_and_every_arm_pairs_against_it(
+    bridge, tmp_path, trained
+):
+    earlier = S.Study(title="earlier", data=(bridge,), steps=2, episodes=1, max_steps=2,
+                      train={"batch_size": 8}, arms=(S.Arm("base"),))  # fmt: skip
+    first = S.run_study(earlier, tmp_path / "earlier", workers=1)
+    base = tmp_path / "earlier" / "base"
+    narrow = S.Arm("narrow", train={"model": {"head": {"hidden_size": 64}}})
+    later = dataclasses.replace(earlier, title="later", reference=str(base), arms=(narrow,))
+    trained.clear()
+    record = S.run_study(later, tmp_path / "later", workers=1)
+    assert [Path(run).parent.name for run in trained] == ["narrow"]  # the reference is read, never trained
+    assert record["reference"]["dir"] == str(base) and record["reference"]["steps"] == 2
+    assert record["reference"]["results"] == first["results"]["base"]
+    assert record["paired"]["narrow"]["bridge"]["pairs"] == 4  # one configuration of each of 4 tasks
+    rows = [line.split("|")[1].strip() for line in (tmp_path / "later" / "study.md").read_text().splitlines()
+            if line.startswith("| ") and "Arm" not in line]  # fmt: skip
+    assert rows == ["earlier/base", "narrow"]
+    assert "and earlier/base fails" in (tmp_path / "later" / "study.md").read_text()
+
+    trained.clear()
+    for changed, message in ((dict(max_steps=3), "max_steps_by_task"), (dict(episodes=2), "episodes"),
+                             (dict(acting={"num_steps": 7}), "checkpoint"),
+                             (dict(reference=str(tmp_path / "none")), "no such directory")):  # fmt: skip
+        with pytest.raises(ConfigError, match=message):
+            S.run_study(dataclasses.replace(later, **changed), tmp_path / "other", workers=1)
+    assert trained == []  # refused before anything trained
+
+
 def test_equal_minutes_plans_every_arm_side_by_side_before_training_any(
     bridge, tmp_path, trained, monkeypatch
 ):
