@@ -6,7 +6,7 @@ imports `sim/`): its defaults are the unified 11-dim layout of `onevla.sim.contr
 checks them against it.
 
 Presets (`PRESETS`, `make_config`):
-- `tiny`: random init, about 4M backbone parameters, a forward in about 10 ms on a CPU; tests and the demo.
+- `tiny`: random init, a 1.1M-parameter language model (128 wide, 4 layers), tests, the demo and the hour.
 - `small`: random init, tens of millions of parameters.
 - `paper`: Qwen2.5-VL-3B-Instruct from a local directory (`backbone.path`), its pretrained ViT, a DiT-B
   head, 224 px images.
@@ -284,9 +284,13 @@ def _positive(name: str, value) -> None:
 
 
 PRESETS: dict[str, dict] = {
-    # A few million parameters: trains on a laptop CPU in minutes (sizes close to those of a from-scratch
-    # prototype that learned carrot-on-plate on a CPU).
-    "tiny": {"head": {"hidden_size": 192, "num_layers": 3, "num_heads": 4}},
+    # A few million parameters: trains on a laptop CPU in minutes. The language model is half the default
+    # width: at the hour's minutes it trains 1.6 times the samples of the 256-wide one and scored 59.4 % on
+    # Bridge against 49.0 (studies/hour-narrow.toml; docs/experiments.md).
+    "tiny": {
+        "backbone": {"hidden_size": 128, "num_heads": 2, "num_kv_heads": 1, "intermediate_size": 512},
+        "head": {"hidden_size": 192, "num_layers": 3, "num_heads": 4},
+    },
     # Tens of millions of parameters, still from scratch.
     "small": {
         "backbone": {

@@ -296,7 +296,7 @@ def differs(arm: Arm) -> str:
     parts = [f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in settings.items()]
     if arm.data:
         parts.append(f"data={','.join(arm.data)}")
-    return "; ".join(parts) or "(reference)"
+    return "; ".join(parts) or "(nothing: the study's settings)"
 
 
 def seconds_per_step(config, scratch: Path) -> float:

@@ -302,8 +302,9 @@ class TrainConfig:
 # the head can follow). tiny's batch 16: at equal minutes half of batch 32 won on Bridge at 25 and at 40
 # minutes (docs/experiments.md, the recipe study). tiny trains only action samples (no VQA, no chain of
 # thought): at the hour's minutes they scored 49.0 % on Bridge against the paper's co-training's 42.7
-# (studies/hour-actions.toml), and its 5450 steps are those minutes (about an hour on 2 cores); small and
-# paper keep the paper's mix (PAPER_CO_TRAINING), which `--vqa-share 0.1 --cot-prob 0.5` gives tiny.
+# (studies/hour-actions.toml); small and paper keep the paper's mix (PAPER_CO_TRAINING), which
+# `--vqa-share 0.1 --cot-prob 0.5` gives tiny. tiny's 8710 steps are the hour on 2 cores of its model (the
+# 128-wide language model, timed side by side with the 256-wide one's 5450 steps: studies/hour-narrow.toml).
 # paper: the OneVLA paper's fine-tuning rates for a pretrained backbone. lambda_keypoints: tiny/small learn
 # to find objects from a direct signal (a KL divergence per keypoint map, a few nats at init, so weight 1
 # puts it beside the action loss); the paper preset trains as the paper does, without it.
@@ -311,7 +312,7 @@ class TrainConfig:
 # and under the command line's.
 PAPER_CO_TRAINING = dict(vqa_share=0.1, cot_prob=0.5)  # the paper's VQA share and stage 3's chain of thought
 TRAIN_PRESETS: dict[str, dict] = {
-    "tiny": dict(steps=5450, batch_size=16, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
+    "tiny": dict(steps=8710, batch_size=16, lr_language_model=5e-4, lr_merger=1e-3, lr_vision=1e-3,
                  lr_head=1e-3, warmup_steps=100, ema_decay=0.999, val_every=500, save_every=500,
                  vqa_share=0.0, cot_prob=0.0, model={"loss": {"noise_draws": 4, "lambda_keypoints": 1.0}}),
     "small": dict(steps=10000, batch_size=64, lr_language_model=3e-4, lr_merger=6e-4, lr_vision=6e-4,

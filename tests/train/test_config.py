@@ -86,6 +86,23 @@ def test_the_tiny_preset_trains_only_action_samples_and_the_paper_preset_co_trai
         TrainConfig(out=str(tmp_path / "run"), cot_prob=1.5)
 
 
+def test_the_tiny_preset_is_the_hour_of_a_128_wide_language_model_and_flags_give_the_old_one_back(tmp_path):
+    """tiny: the recipe study's best hour (studies/hour-narrow.toml): the language model 128 wide for 8710
+    steps; the 256-wide one of the studies before it is four flags away."""
+    out = ["--out", str(tmp_path / "run")]
+    tiny = tyro.cli(TrainConfig, args=out).resolved()
+    backbone = tiny.model_config().backbone
+    assert (backbone.hidden_size, backbone.num_heads, backbone.num_kv_heads, backbone.intermediate_size) == (
+        128, 2, 1, 512)  # fmt: skip
+    assert backbone.num_layers == 4 and tiny.steps == 8710 and tiny.batch_size == 16
+    wide = ["--model.backbone.hidden-size", "256", "--model.backbone.num-heads", "4",
+            "--model.backbone.num-kv-heads", "2", "--model.backbone.intermediate-size", "1024"]  # fmt: skip
+    old = tyro.cli(TrainConfig, args=[*out, *wide]).resolved().model_config().backbone
+    assert old == make_config("tiny", backbone={"hidden_size": 256, "num_heads": 4, "num_kv_heads": 2,
+                                                "intermediate_size": 1024}).backbone  # fmt: skip
+    assert (old.hidden_size, old.intermediate_size) == (256, 1024)
+
+
 def test_onevla_train_builds_qwens_vit_on_the_tiny_preset_when_asked(monkeypatch, tmp_path):
     """`--model.vision.tower qwen_vit` (its 28 px cells want 56 px history frames) on `onevla train`'s command
     line gives a model whose vision tower is Qwen's ViT; built, not trained."""
