@@ -40,7 +40,7 @@ def test_unknown_preset_lists_the_valid_ones():
 @pytest.mark.parametrize(
     ("overrides", "match"),
     [
-        ({"backbone": {"hidden_size": 250}}, "multiple of backbone.num_heads"),
+        ({"backbone": {"hidden_size": 129}}, "multiple of backbone.num_heads"),
         ({"backbone": {"num_kv_heads": 3}}, "multiple of backbone.num_kv_heads"),
         ({"backbone": {"mrope_section": (8, 8, 8)}}, "mrope_section"),
         ({"vision": {"image_size": 100}}, "vision.image_size must be a positive multiple of 16"),

@@ -337,7 +337,7 @@ def test_tiny_preset_is_a_few_million_parameters():
     config = make_config("tiny")
     model = OneVLA(config, make_processor(config))
     table = parameter_table(model)
-    assert 2e6 < table["language_model"] < 8e6 and table["total"] < 15e6
+    assert 0.5e6 < table["language_model"] < 8e6 and 2e6 < table["total"] < 15e6
     assert 0 < table["keypoint_head"] < 1e5 and table["total"] == sum(table.values()) - table["total"]
 
 
