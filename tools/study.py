@@ -410,7 +410,7 @@ def run_study(
     run_of = {arm.name: runs.setdefault(_training_key(configs[arm.name]), out / arm.name / "train")
               for arm in study.arms}  # fmt: skip
     first = {run.parent.name: configs[run.parent.name] for run in runs.values()}
-    reference = reference_record(study, judged, workers)  # checked before anything trains
+    reference = reference_record(study, judged)  # checked before anything trains
     steps_of = planned_steps(study, first, plan, plan_path, out / "calibration")
     record: dict = {"study": dataclasses.asdict(study), "arms": {}, "results": {}}
     if reference is not None:
@@ -467,7 +467,7 @@ def _compared(record: dict) -> dict:
     return out
 
 
-def reference_record(study: Study, judged: dict, workers: int) -> dict | None:
+def reference_record(study: Study, judged: dict) -> dict | None:
     """The study's reference arm (None without one): {"dir", "results": key -> its rates on each of this
     study's evaluations it has, "steps", "minutes"}. An evaluation of it that would not pair with this
     study's (another split, cap, seed, acting, ...: COMPARABLE) is a ConfigError naming the field."""
@@ -486,7 +486,8 @@ def reference_record(study: Study, judged: dict, workers: int) -> dict | None:
         done = eval_dir(ref.parent, ref.name, key)
         if not all((done / name).is_file() for name in ("config.json", "summary.json", EPISODES_FILE)):
             continue  # not evaluated there: left out of its row
-        ours = _compared(eval_config(study, Arm("reference"), "expert", suite, where, done, workers).record())
+        acted = eval_config(study, Arm("reference"), "expert", suite, where, done, workers=1)  # never run
+        ours = _compared(acted.record())
         theirs = _compared(json.loads((done / "config.json").read_text()))
         differ = [name for name in COMPARABLE if ours[name] != theirs[name]]
         if differ:
