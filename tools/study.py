@@ -486,8 +486,8 @@ def reference_record(study: Study, judged: dict) -> dict | None:
         done = eval_dir(ref.parent, ref.name, key)
         if not all((done / name).is_file() for name in ("config.json", "summary.json", EPISODES_FILE)):
             continue  # not evaluated there: left out of its row
-        acted = eval_config(study, Arm("reference"), "expert", suite, where, done, workers=1)  # never run
-        ours = _compared(acted.record())
+        expected = eval_config(study, Arm("reference"), "expert", suite, where, done, workers=1)  # never run
+        ours = _compared(expected.record())
         theirs = _compared(json.loads((done / "config.json").read_text()))
         differ = [name for name in COMPARABLE if ours[name] != theirs[name]]
         if differ:
