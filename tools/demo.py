@@ -40,14 +40,17 @@ TASKS = {
 class DemoConfig:
     out: str = "runs/demo"  # everything goes under here: data*/, train/, eval*/, demo.json
     suite: str = "both"  # bridge | nav (R2R and RxR) | both: the worlds recorded, trained and evaluated
-    episodes: int = 100  # Bridge recording attempts per task (expert failures are not written)
-    nav_episodes: int = 200  # navigation recording attempts per suite (R2R and RxR each)
+    # 500 steps of 16 draw about 5100 manipulation and 2900 navigation samples, fewer than these episodes'
+    # frames (about 6600 and 10900: 33 a Bridge episode, 54 a path); twice these episodes (the demo's until
+    # 2026-12-25) cost 2.8 more of its 20 minutes, and at 850 steps twice the data changed nothing on Bridge.
+    episodes: int = 50  # Bridge recording attempts per task (expert failures are not written)
+    nav_episodes: int = 100  # navigation recording attempts per suite (R2R and RxR each)
     randomization: str = (
         "low"  # training-split randomisation of the recorded Bridge scenes (none | low | full)
     )
     steps: int = 500  # training steps of the tiny preset (batch 16)
     eval_episodes: int = 24  # episodes per task for the trained checkpoint (Bridge: of the benchmark)
-    baseline_episodes: int = 8  # per task for the blind, expert and random rows
+    baseline_episodes: int = 4  # per task for the blind, expert and random rows
     state_dropout: float = 0.0  # training: per-sample probability the state token is blanked
     execute: int = 1  # actions executed from each predicted chunk of 5 (1: replan at every step)
     denoise_steps: int = 5  # evaluation: Euler steps of the flow-matching head per chunk (the model's: 10)
