@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # Main job: record Bridge, R2R and RxR demonstrations, train one tiny OneVLA on both worlds, evaluate it closed
-# loop on both beside its blind, expert and random baselines, print the tables (about 25 minutes on 2 cores).
+# loop on both beside its blind, expert and random baselines, print the tables (about 19 minutes on 2 cores).
 demo: $(STAMP)
 	$(VENV)/bin/onevla demo --out runs/demo
 
