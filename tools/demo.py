@@ -42,7 +42,7 @@ class DemoConfig:
     suite: str = "both"  # bridge | nav (R2R and RxR) | both: the worlds recorded, trained and evaluated
     # 500 steps of 16 draw about 5100 manipulation and 2900 navigation samples, fewer than these episodes'
     # frames (about 6600 and 10900: 33 a Bridge episode, 54 a path); twice these episodes (the demo's until
-    # 2026-12-25) cost 2.8 more of its 20 minutes, and at 850 steps twice the data changed nothing on Bridge.
+    # 2026-12-25) cost 2.9 more of its 20 minutes, and at 850 steps twice the data changed nothing on Bridge.
     episodes: int = 50  # Bridge recording attempts per task (expert failures are not written)
     nav_episodes: int = 100  # navigation recording attempts per suite (R2R and RxR each)
     randomization: str = (
