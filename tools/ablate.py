@@ -43,6 +43,7 @@ class AblateConfig:
     steps: int = 500  # training steps of every arm
     seed: int = 0  # the training seed of every arm
     episodes: int = 24  # closed-loop episodes per task (Bridge: of the benchmark; navigation: val_unseen)
+    protocol: str = "simpler"  # Bridge's evaluation protocol, as the demo's: simpler | onevla
     max_steps: int | None = None  # evaluation episode cap; None: each suite's protocol
     execute: int = 1  # actions executed from each predicted chunk (1: replan at every step)
     denoise_steps: int = 5  # Euler steps of the flow-matching head per chunk
@@ -72,7 +73,8 @@ def ablate(config: AblateConfig) -> dict:
     arms = tuple(Arm(arm, train={"tasks": ARMS[arm][0], "single_stage": ARMS[arm][1]}) for arm in config.arms)
     train = {"preset": config.preset, **PAPER_CO_TRAINING}
     study = Study(title="Ablations", data=config.data, arms=arms, steps=config.steps, seed=config.seed,
-                  train=train, episodes=config.episodes, max_steps=config.max_steps,
+                  train=train, episodes=config.episodes, protocol=config.protocol,
+                  max_steps=config.max_steps,
                   acting={"execute": config.execute, "num_steps": config.denoise_steps})  # fmt: skip
     return run_study(study, config.out, config.workers, stem=STEM, note=NOTE)["results"]
 

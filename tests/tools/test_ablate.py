@@ -75,5 +75,7 @@ def test_an_ablation_writes_its_table_and_plot_and_resumes_where_it_stopped(data
     ] == ["mani", "navi", "both", "single-stage"]
     assert (tmp_path / PLOT_FILE).stat().st_size > 0
     assert json.loads((tmp_path / "ablation.json").read_text())["results"] == json.loads(json.dumps(results))
+    bridge_eval = json.loads((tmp_path / "mani" / "eval-bridge" / "config.json").read_text())
+    assert bridge_eval["protocol"] == "simpler"  # the demo's and the README's protocol, unless asked
     single = json.loads((tmp_path / "single-stage" / "train" / "train_config.json").read_text())
     assert single["single_stage"] and single["steps"] == 2 and single["seed"] == 0
