@@ -133,7 +133,10 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
     `driver` (DAgger): an object with `reset(env, seed)` and `act(obs, expert_step) -> (action, driven)`,
     called at every step, whose action is executed instead of the expert's; `driven` says whether its own
     policy chose it. The frames keep the expert's labels; the episode is kept whatever its outcome, and its
-    metrics record the round (`policy`, `beta`) and the share of steps the policy drove (`policy_share`)."""
+    metrics record the round (`policy`, `beta`), the share of steps the policy drove (`policy_share`) and why
+    it ended (`end`): the env ended it ("terminated": a STOP, a forced stop, a failure; "truncated": the cap),
+    or the loop did, `frames_after_done` frames after the expert's phase turned done ("expert_done": on
+    navigation, a policy that drives on at the goal instead of stopping)."""
     from onevla.sim.data.writer import encode_episode
     from onevla.sim.registry import make
     from onevla.sim.vqa import questions_for_frame
@@ -190,8 +193,10 @@ def record_episode(config: GenerateConfig, spec: S.DatasetSpec, env_id: str, see
         keys = (C.INFO_SUCCESS, C.INFO_RELEASED_SUCCESS, C.INFO_GRASPED_EVER, C.INFO_MOVED_CORRECT,
                 C.INFO_IK_FAILURES, C.INFO_ELAPSED_STEPS)  # fmt: skip
     metrics = {k: info[k] for k in keys}
-    if driver is not None:  # which round recorded it, and how much of it the policy drove
-        metrics.update(policy=config.policy, beta=config.beta, policy_share=driven / max(len(frames), 1))
+    if driver is not None:  # which round recorded it, how much of it the policy drove, and why it ended
+        end = "terminated" if terminated else "truncated" if truncated else "expert_done"
+        metrics.update(policy=config.policy, beta=config.beta, policy_share=driven / max(len(frames), 1),
+                       end=end)  # fmt: skip
     meta = {S.EP_SEED: seed, S.EP_SUITE: suite.name, S.EP_ENV_ID: env_id, S.EP_SPLIT: config.split,
             S.EP_SCENE: base.layout_dict(), S.EP_METRICS: metrics}  # fmt: skip
     return {"ok": True, "episode": encode_episode(spec, frames), "meta": meta, "vqa": vqa}

@@ -44,6 +44,10 @@ def test_a_round_appends_policy_driven_episodes_with_the_experts_labels(run, tmp
     driven = [ep for ep in reader.episodes if "policy" in ep[S.EP_METRICS]]
     assert [int(ep[S.EP_SEED]) for ep in driven] == [1, 2]
     assert all(ep[S.EP_METRICS]["policy_share"] == 1.0 and ep[S.EP_METRICS]["beta"] == 0.0 for ep in driven)
+    for ep in driven:  # the end each names is the one its flags and length show
+        m = ep[S.EP_METRICS]
+        assert m["end"] == ("terminated" if m["stopped"] else "truncated")
+        assert (m["end"] == "truncated") == (m["elapsed_steps"] == RECORD["max_steps"])
     for ep in driven:
         for index in range(ep[S.EPISODES_FROM], ep[S.EPISODES_TO]):
             frame = reader.frame(index, decode_images=False)
@@ -60,6 +64,7 @@ def test_with_beta_one_the_expert_drives_and_the_episode_is_the_experts(run, tmp
     readers = DatasetReader(expert), DatasetReader(tmp_path / "b1")
     (a,), (b,) = (r.episodes for r in readers)
     assert b[S.EP_METRICS]["policy_share"] == 0.0 and a[S.EPISODES_LENGTH] == b[S.EPISODES_LENGTH]
+    assert b[S.EP_METRICS]["end"] == "terminated" and b[S.EP_METRICS]["stopped"]  # the expert's STOP ended it
     for i in range(a[S.EPISODES_LENGTH]):  # the same states and actions, step by step
         x, y = (r.frame(i, decode_images=False) for r in readers)
         np.testing.assert_array_equal(x[S.ACTION_EXECUTED], y[S.ACTION_EXECUTED])
