@@ -44,11 +44,10 @@ def test_a_round_appends_policy_driven_episodes_with_the_experts_labels(run, tmp
     driven = [ep for ep in reader.episodes if "policy" in ep[S.EP_METRICS]]
     assert [int(ep[S.EP_SEED]) for ep in driven] == [1, 2]
     assert all(ep[S.EP_METRICS]["policy_share"] == 1.0 and ep[S.EP_METRICS]["beta"] == 0.0 for ep in driven)
-    for ep in driven:  # the end each names is the one its flags and length show
-        m = ep[S.EP_METRICS]
+    for ep in driven:
+        m = ep[S.EP_METRICS]  # the end it names is the one its flags and length show
         assert m["end"] == ("terminated" if m["stopped"] else "truncated")
         assert (m["end"] == "truncated") == (m["elapsed_steps"] == RECORD["max_steps"])
-    for ep in driven:
         for index in range(ep[S.EPISODES_FROM], ep[S.EPISODES_TO]):
             frame = reader.frame(index, decode_images=False)
             label = np.asarray(frame[S.ACTION])
