@@ -131,13 +131,14 @@ class _Source:
 
         recipe = trainer_config(PERF_PRESET)
         self.kind = kind
-        self.augment_px = recipe.augment_px
+        self.augment_px, self.augment_colour = recipe.augment_px, recipe.augment_colour
         self.data = TrainData(roots, mconfig, recipe.val_episodes, PERF_SEED, frame_cache_bytes=cache_bytes)
         self.order = OrderState(PERF_SEED, {kind: self.data.size("train", kind)})
 
     def sample(self, item: int, rng: np.random.Generator):
-        """Train item `item` as the trainer draws it (`augment_px` shifts from `rng`)."""
-        return self.data.sample("train", self.kind, item, rng, augment_px=self.augment_px)
+        """Train item `item` as the trainer draws it (the recipe's shifts and colour jitter from `rng`)."""
+        return self.data.sample("train", self.kind, item, rng, augment_px=self.augment_px,
+                                augment_colour=self.augment_colour)  # fmt: skip
 
 
 def _draw(sources: dict, mix, step: int, batch: int) -> list:

@@ -203,6 +203,9 @@ class TrainConfig:
     cot_prob: float | None = None
     stage_fractions: tuple[float, float, float] = (0.4, 0.3, 0.3)  # share of steps of stages 1, 2, 3
     augment_px: int = 4  # +-px random shift of every training image (DrQ); 0: off
+    # Colour jitter of every training image: brightness, contrast and saturation each scaled by a factor in
+    # [1 - s, 1 + s], one draw per sample for all its images (train/frames.py); 0: off.
+    augment_colour: float = 0.0
     frame_cache_mb: int = FRAME_CACHE_MB  # [MiB] decoded images held per process (fits the demo); 0: off
     # Batches through the processor's fast path (cached prompts, batched pixels); False: the per-sample Qwen
     # processor, the reference it equals bit for bit (model/processor.py), for comparison.
@@ -255,6 +258,8 @@ class TrainConfig:
             raise ConfigError(f"stage_fractions must be 3 non-negative shares; got {self.stage_fractions}")
         if self.grad_clip < 0 or self.weight_decay < 0 or self.augment_px < 0 or self.threads < 0:
             raise ConfigError("grad_clip, weight_decay, augment_px and threads must be >= 0")
+        if not 0.0 <= self.augment_colour < 1.0:
+            raise ConfigError(f"augment_colour must be in [0, 1) (0: off); got {self.augment_colour}")
         if self.frame_cache_mb < 0:
             raise ConfigError(
                 f"frame_cache_mb is the decoded-frame cache's size in MiB, >= 0 ({FRAME_CACHE_MB} "

@@ -25,7 +25,7 @@ from onevla.model.processor import Sample, observation_sample
 from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.reader import DatasetReader, decode_image, geometry_mismatch, read_parquet
-from onevla.train.frames import FRAME_CACHE_BYTES, FrameCache, random_shift
+from onevla.train.frames import FRAME_CACHE_BYTES, FrameCache, colour_factors, colour_jitter, random_shift
 from onevla.train.order import KINDS, SPLITS, STREAM_VAL, VQA, check_choice, seeded_rng
 
 # Data files kept in memory per dataset: shuffled items jump between episodes, and re-reading an episode's
@@ -166,6 +166,7 @@ class TrainData:
         rng: np.random.Generator,
         with_text: bool = False,
         augment_px: int = 0,
+        augment_colour: float = 0.0,
     ) -> Sample:
         """The `item`-th item of a split and kind as a model `Sample` (unnormalised state and actions).
 
@@ -174,6 +175,9 @@ class TrainData:
         [-augment_px, augment_px] [px] drawn from `rng`, padding by edge replication and cropping back to
         the stored size (DrQ's random shift, `random_shift`); 0 draws nothing and returns stored pixels
         (the frame cache's read-only arrays themselves: copy before writing into them).
+        augment_colour: jitter brightness, contrast and saturation of every image by factors in
+        [1 - augment_colour, 1 + augment_colour], one draw from `rng` for the whole sample (after the
+        shifts'; `colour_jitter`); 0 draws nothing.
         Embodied samples of datasets with image keypoints carry them (when their task's keypoint camera,
         contracts.TASK_KEYPOINT_CAMERA, is the model's first for the task), moved with their image's shift."""
         n = self.size(split, kind)
@@ -212,6 +216,10 @@ class TrainData:
                 (dy, dx), (h, w) = shifted[cameras[0]][1], sample.images[cameras[0]].shape[:2]
                 move = np.tile([2 * dx / w, 2 * dy / h], len(sample.keypoints) // 2)  # (x, y) per keypoint
                 sample.keypoints = (sample.keypoints + move).astype(np.float32)
+        if augment_colour:
+            factors = colour_factors(augment_colour, rng)
+            sample.images = {cam: colour_jitter(img, factors) for cam, img in sample.images.items()}
+            sample.history = [colour_jitter(img, factors) for img in sample.history]
         return sample
 
     # --- stats and records ----------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
-"""Decoded camera frames in training: the per-process cache of decoded images and the augmentation that
-shifts them (numpy only; the run's config imports the cache's default size).
+"""Decoded camera frames in training: the per-process cache of decoded images and the augmentations that
+shift them and jitter their colours (numpy only; the run's config imports the cache's default size).
 """
 
 from collections.abc import Callable
@@ -91,3 +91,30 @@ def random_shift(
     h, w = image.shape[:2]
     padded = np.pad(image, ((pad_px, pad_px), (pad_px, pad_px), (0, 0)), mode="edge")
     return padded[pad_px - dy : pad_px - dy + h, pad_px - dx : pad_px - dx + w].copy(), (dy, dx)
+
+
+# ITU-R BT.601 luma weights of (R, G, B): the grey an image is blended with to scale its saturation
+LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def colour_factors(strength: float, rng: np.random.Generator) -> np.ndarray:
+    """(brightness, contrast, saturation) factors, each uniform in [1 - strength, 1 + strength], drawn from
+    `rng`: one draw per training sample, so every image of a sample (its cameras and history frames) gets
+    the same look, as one scene under other light and paint would (`augment_colour`)."""
+    if not 0.0 <= strength < 1.0:
+        raise ConfigError(f"augment_colour must be in [0, 1) (0: off); got {strength}")
+    return rng.uniform(1.0 - strength, 1.0 + strength, size=3).astype(np.float32)
+
+
+def colour_jitter(image: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 -> a new (H, W, 3) uint8: brightness scales every pixel, contrast scales the pixels'
+    distance from the image's mean grey, saturation each pixel's distance from its own grey (`LUMA`), in that
+    order with `factors` (`colour_factors`), rounded and clipped to [0, 255]. Factors (1, 1, 1) give the
+    image back; `image` (a cached, read-only one) is only read."""
+    brightness, contrast, saturation = (float(f) for f in factors)
+    out = image.astype(np.float32) * brightness
+    mean = float((out @ LUMA).mean())
+    out = mean + contrast * (out - mean)
+    grey = (out @ LUMA)[..., None]
+    out = grey + saturation * (out - grey)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)

@@ -137,6 +137,7 @@ def global_batch(
     mix: Mix,
     cot_prob: float = 0.0,
     augment_px: int = 0,
+    augment_colour: float = 0.0,
     positions: range | None = None,
 ) -> list:
     """The training batch of global step `step` from `data` (a `TrainData`; advances `order` by the whole
@@ -146,7 +147,7 @@ def global_batch(
 
     Kinds from `draw_kinds(seed, step)`, items from `order.take` in batch order; sample i's randomness (a
     coin with probability `cot_prob` for carrying the chain of thought, for "mani"/"navi", then the
-    augmentation offsets) from a generator seeded by (seed, step, i)."""
+    augmentation offsets and colour factors) from a generator seeded by (seed, step, i)."""
     if not 0.0 <= cot_prob <= 1.0:
         raise ConfigError(f"cot_prob must be in [0, 1]; got {cot_prob}")
     sizes = data.sizes("train")
@@ -161,7 +162,8 @@ def global_batch(
             continue
         rng = seeded_rng(seed, STREAM_SAMPLE, step, i)
         with_text = kind != VQA and bool(rng.random() < cot_prob)
-        samples.append(data.sample("train", kind, item, rng, with_text=with_text, augment_px=augment_px))
+        samples.append(data.sample("train", kind, item, rng, with_text=with_text, augment_px=augment_px,
+                                   augment_colour=augment_colour))  # fmt: skip
     return samples
 
 

@@ -57,6 +57,9 @@ TERMS = ("loss", "loss/action", "loss/text", "loss/vlm", "loss/keypoints", "loss
 # reached). `data` is compared by fingerprint, the backbone's directories as paths, not strings.
 RESUMABLE_CHANGES = {"resume", "progress", "tensorboard", "threads", "device", "out", "frame_cache_mb",
                      "fast_processor", "extend_steps"}  # fmt: skip
+# Settings added since runs were first saved, at the value every run saved before trained with: a resume of
+# such a run compares them so, rather than refusing what it never set.
+ADDED_SINCE = {"augment_colour": 0.0}
 BACKBONE_PATHS = ("model.backbone.path", "model.backbone.tokenizer")
 PATH_FIELDS = {"data", *BACKBONE_PATHS}
 
@@ -150,7 +153,7 @@ def _check_resume(run: Path, config: TrainConfig, state: dict, world: int, finge
                   checkpoint: Path | None = None) -> None:  # fmt: skip
     """Refuse a resume whose config differs from the run's in what a step computes, naming each field. The
     model config of a run saved before train_config.json held it is the `checkpoint`'s (resumed from)."""
-    saved = dict(state["config"])
+    saved = {**ADDED_SINCE, **state["config"]}
     if "model" not in saved and checkpoint is not None:
         saved["model"] = _checkpoint_model(checkpoint)
     before, now = dotted(saved), dotted(dataclasses.asdict(config))
@@ -337,7 +340,7 @@ def _train(config: TrainConfig, until_step: int | None) -> dict:
         )
         mine = shard_range(config.batch_size, dist.rank, dist.world)  # this process's share of the batch
         samples = global_batch(data, order, config.seed, step, config.batch_size, stage.mix, stage.cot_prob,
-                               config.augment_px, positions=mine)  # fmt: skip
+                               config.augment_px, config.augment_colour, positions=mine)  # fmt: skip
         sums = torch.zeros(2 * len(TERMS), dtype=torch.float64)
         for a in range(config.grad_accum):
             index = dist.rank * config.grad_accum + a  # this micro-batch's place in the global batch

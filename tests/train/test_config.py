@@ -133,6 +133,7 @@ def test_onevla_train_builds_qwens_vit_on_the_tiny_preset_when_asked(monkeypatch
         (["--preset", "paper"], r"give backbone\.path"),
         (["--extend-steps", "0"], r"extend_steps must be positive"),
         (["--extend-steps", "-2"], r"extend_steps must be positive"),
+        (["--augment-colour", "1"], r"augment_colour must be in \[0, 1\) \(0: off\); got 1\.0"),
     ],
 )
 def test_invalid_model_or_extension_values_fail_when_parsed_naming_the_field(args, match, tmp_path, capsys):

@@ -17,6 +17,7 @@ from onevla.sim import contracts as C
 from onevla.sim.data import schema as S
 from onevla.sim.data.reader import DatasetReader
 from onevla.train.data import TrainData
+from onevla.train.frames import colour_factors, colour_jitter
 from onevla.train.order import KINDS, Mix, OrderState, draw_kinds, global_batch, shard
 
 MANI_LENGTHS = (5, 7, 4, 6, 5, 4, 6, 5)
@@ -180,6 +181,48 @@ def test_augmentation_shifts_each_image_by_its_own_offset_within_the_bound(data)
             offsets.append(offset)
         np.testing.assert_array_equal(shifted.state, stored.state)  # only the pixels move
     assert len(set(offsets)) > 3  # independent offsets per image (history frames too)
+
+
+def test_colour_jitter_scales_brightness_contrast_and_saturation():
+    image = np.random.default_rng(0).integers(0, 256, size=(6, 5, 3), dtype=np.uint8)
+    image.flags.writeable = False  # as the frame cache's: only read
+    np.testing.assert_array_equal(colour_jitter(image, np.ones(3)), image)
+    halved = colour_jitter(image, np.array([0.5, 1.0, 1.0]))
+    np.testing.assert_array_equal(halved, np.rint(image * 0.5).astype(np.uint8))
+    grey = colour_jitter(image, np.array([1.0, 1.0, 0.0])).astype(int)  # no saturation: R = G = B
+    assert np.abs(grey - grey[..., :1]).max() <= 1
+    flat = colour_jitter(image, np.array([1.0, 0.0, 1.0])).astype(int)  # no contrast: the mean grey
+    assert flat.max() - flat.min() <= 1
+    assert abs(flat.mean() - (image.astype(np.float32) @ np.array([0.299, 0.587, 0.114])).mean()) <= 1
+    bright = colour_jitter(np.full((2, 2, 3), 200, np.uint8), np.array([1.9, 1.0, 1.0]))
+    assert bright.dtype == np.uint8 and (bright == 255).all()  # clipped, not wrapped
+
+
+def test_colour_factors_lie_within_the_strength_and_refuse_one_outside_0_1():
+    factors = np.stack([colour_factors(0.3, np.random.default_rng(i)) for i in range(200)])
+    assert factors.min() >= 0.7 and factors.max() <= 1.3 and factors.std() > 0.1
+    for bad in (1.0, -0.1):
+        with pytest.raises(ConfigError, match=r"augment_colour must be in \[0, 1\)"):
+            colour_factors(bad, np.random.default_rng(0))
+
+
+def test_colour_augmentation_gives_every_image_of_a_sample_one_look(data):
+    rng = np.random.default_rng(1)
+    navi_item = int(np.argmax([len(data.sample("train", "navi", i, rng).history)
+                               for i in range(data.size("train", "navi"))]))  # fmt: skip
+    for seed, (kind, item) in enumerate((("mani", 0), ("navi", navi_item), ("vqa", 0))):
+        stored = data.sample("train", kind, item, rng)
+        jittered = data.sample("train", kind, item, np.random.default_rng(seed), augment_colour=0.4)
+        factors = colour_factors(0.4, np.random.default_rng(seed))  # the sample's one draw
+        pairs = [(jittered.images[c], stored.images[c]) for c in stored.images]
+        pairs += list(zip(jittered.history, stored.history, strict=True))
+        assert len(pairs) > 1 or kind != "navi"
+        for out, src in pairs:
+            np.testing.assert_array_equal(out, colour_jitter(src, factors))
+            assert not np.array_equal(out, src)
+        np.testing.assert_array_equal(jittered.state, stored.state)  # only the pixels change
+        if stored.actions is not None:
+            np.testing.assert_array_equal(jittered.actions, stored.actions)
 
 
 @pytest.mark.parametrize("task", [C.TASK_MANI, C.TASK_NAVI])

@@ -201,3 +201,15 @@ def test_a_resume_may_change_the_budget_or_predate_it(tmp_path):
     with pytest.raises(ConfigError, match="augment_px"):  # what does change a step is still refused
         _check_resume(tmp_path / "run", dataclasses.replace(config, augment_px=0),
                       {"config": saved, "world_size": 1}, 1, [])  # fmt: skip
+
+
+def test_a_run_saved_before_colour_jitter_resumes_without_it_and_refuses_it_turned_on(tmp_path):
+    """A run whose saved config predates `augment_colour` trained without colour jitter: resuming it with
+    the default (off) is accepted, with jitter on it is refused naming the field."""
+    config = TrainConfig(out=str(tmp_path / "run"))
+    saved = json.loads(json.dumps(dataclasses.asdict(config)))
+    del saved["augment_colour"]
+    _check_resume(tmp_path / "run", config, {"config": saved, "world_size": 1}, 1, [])
+    with pytest.raises(ConfigError, match=r"augment_colour 0\.0 -> 0\.3"):
+        _check_resume(tmp_path / "run", dataclasses.replace(config, augment_colour=0.3),
+                      {"config": saved, "world_size": 1}, 1, [])  # fmt: skip
