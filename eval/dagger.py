@@ -7,7 +7,9 @@ recorded at every visited state, and the episode is kept whatever its outcome, s
 do from the states the policy itself reaches. Episodes are appended to the dataset at `--out` (typically
 the expert's own) through the same ordered, resumable writer as `onevla generate`; their seeds must be new
 to it (`--seed` beyond its largest), and each episode's metrics record `policy_share`, the share of its steps
-the policy drove. The checkpoint sees every step (its frame history stays whole) whoever drives.
+the policy drove. The checkpoint sees every step (its frame history stays whole) whoever drives. It acts as
+`onevla eval`'s defaults make it (`PolicyConfig()`: one noise draw, the model's own denoising steps, the
+argmax command, replanning every step), not as a study's evaluation may (5 denoising steps, or 8 draws).
 """
 
 from pathlib import Path
