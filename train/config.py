@@ -204,7 +204,8 @@ class TrainConfig:
     stage_fractions: tuple[float, float, float] = (0.4, 0.3, 0.3)  # share of steps of stages 1, 2, 3
     augment_px: int = 4  # +-px random shift of every training image (DrQ); 0: off
     # Colour jitter of every training image: brightness, contrast and saturation each scaled by a factor in
-    # [1 - s, 1 + s], one draw per sample for all its images (train/frames.py); 0: off.
+    # [1 - s, 1 + s], one draw per sample for all its images (train/frames.py); 0: off (0.3 at the hour: no
+    # success gained on the benchmark or on `full` layouts, docs/experiments.md, studies/hour-colour.toml).
     augment_colour: float = 0.0
     frame_cache_mb: int = FRAME_CACHE_MB  # [MiB] decoded images held per process (fits the demo); 0: off
     # Batches through the processor's fast path (cached prompts, batched pixels); False: the per-sample Qwen
