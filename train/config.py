@@ -37,7 +37,7 @@ from onevla import outdir
 from onevla.errors import ConfigError
 from onevla.model.config import OneVLAConfig, config_to_dict, make_config
 from onevla.sim import contracts as C
-from onevla.train.frames import FRAME_CACHE_MB
+from onevla.train.frames import FRAME_CACHE_MB, check_colour_strength
 from onevla.train.order import Mix
 
 PRESETS = ("tiny", "small", "paper")
@@ -259,8 +259,7 @@ class TrainConfig:
             raise ConfigError(f"stage_fractions must be 3 non-negative shares; got {self.stage_fractions}")
         if self.grad_clip < 0 or self.weight_decay < 0 or self.augment_px < 0 or self.threads < 0:
             raise ConfigError("grad_clip, weight_decay, augment_px and threads must be >= 0")
-        if not 0.0 <= self.augment_colour < 1.0:
-            raise ConfigError(f"augment_colour must be in [0, 1) (0: off); got {self.augment_colour}")
+        check_colour_strength(self.augment_colour)
         if self.frame_cache_mb < 0:
             raise ConfigError(
                 f"frame_cache_mb is the decoded-frame cache's size in MiB, >= 0 ({FRAME_CACHE_MB} "

@@ -97,12 +97,17 @@ def random_shift(
 LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 
 
+def check_colour_strength(strength: float) -> None:
+    """`augment_colour` must leave every factor positive: in [0, 1), 0 meaning off."""
+    if not 0.0 <= strength < 1.0:
+        raise ConfigError(f"augment_colour must be in [0, 1) (0: off); got {strength}")
+
+
 def colour_factors(strength: float, rng: np.random.Generator) -> np.ndarray:
     """(brightness, contrast, saturation) factors, each uniform in [1 - strength, 1 + strength], drawn from
     `rng`: one draw per training sample, so every image of a sample (its cameras and history frames) gets
     the same look, as one scene under other light and paint would (`augment_colour`)."""
-    if not 0.0 <= strength < 1.0:
-        raise ConfigError(f"augment_colour must be in [0, 1) (0: off); got {strength}")
+    check_colour_strength(strength)
     return rng.uniform(1.0 - strength, 1.0 + strength, size=3).astype(np.float32)
 
 
